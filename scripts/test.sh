@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# One command: install what is missing, then every check and test.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+start=$(date +%s)
+step() { echo; echo "== $* ($(( $(date +%s) - start ))s)"; }
+
+step setup
+scripts/setup.sh
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy"
+cargo clippy --release --all-targets -- -D warnings
+
+step "cargo test"
+cargo test --release
+
+step "wasm-pack test --node"
+RUSTFLAGS="-C target-feature=+simd128" wasm-pack test --node --release --mode no-install -- --no-default-features --features web
+
+if [ -f tests/e2e/run.mjs ]; then
+  step "browser test"
+  scripts/build-web.sh
+  node tests/e2e/run.mjs
+fi
+step "all tests passed"

@@ -1,0 +1,15 @@
+//! rpin: Region Proposal Interaction Networks (Qi et al., ICLR 2021) in Rust.
+//!
+//! Data flows one way: `sim` (rapier2d worlds) -> `render` (model inputs, boxes, masks) ->
+//! `model` (burn) -> `data`, `eval`, `train` and the page.
+
+pub mod data;
+pub mod eval;
+pub mod model;
+pub mod render;
+pub mod sim;
+
+#[cfg(feature = "native")]
+pub mod parity;
+#[cfg(feature = "native")]
+pub mod train;

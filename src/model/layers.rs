@@ -1,0 +1,252 @@
+//! Leaf layers with the official PyTorch parameter layout, plus the parameter visitor that
+//! names every tensor exactly as the official `state_dict` does.
+
+use std::cell::RefCell;
+
+use burn::tensor::activation::relu;
+use burn::tensor::module::conv2d;
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// What a visited tensor is: trainable, or a BatchNorm running statistic.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    Param,
+    Buffer,
+}
+
+/// Walks every tensor of a model under its official name. Linear weights are stored
+/// transposed (`[in, out]`) and visited through `linear_weight`, in official `[out, in]` order
+/// of shape.
+pub trait Visitor {
+    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind);
+    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>);
+    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>);
+}
+
+pub fn join(prefix: &str, name: &str) -> String {
+    if prefix.is_empty() {
+        name.to_string()
+    } else {
+        format!("{prefix}.{name}")
+    }
+}
+
+pub fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+/// Makes a fresh parameter leaf: tracked when the device records gradients.
+pub fn leaf<const D: usize>(t: Tensor<D>) -> Tensor<D> {
+    if t.device().is_autodiff() {
+        t.require_grad()
+    } else {
+        t
+    }
+}
+
+/// Deterministic uniform initialiser (PyTorch's default for conv and linear layers is
+/// U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for both weight and bias).
+pub struct Init {
+    state: u64,
+}
+
+impl Init {
+    pub fn new(seed: u64) -> Self {
+        Init {
+            state: seed ^ 0x9E37_79B9_7F4A_7C15,
+        }
+    }
+
+    fn next_f32(&mut self) -> f32 {
+        // splitmix64: tiny, portable, and good enough for initial weights.
+        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    pub fn uniform(&mut self, n: usize, bound: f32) -> Vec<f32> {
+        (0..n)
+            .map(|_| (self.next_f32() * 2.0 - 1.0) * bound)
+            .collect()
+    }
+}
+
+pub struct Conv {
+    pub weight: Tensor<4>,
+    pub bias: Tensor<1>,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Conv {
+    pub fn new(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        init: &mut Init,
+        device: &Device,
+    ) -> Self {
+        let bound = 1.0 / ((cin * k * k) as f32).sqrt();
+        Conv {
+            weight: leaf(tensor(
+                init.uniform(cout * cin * k * k, bound),
+                [cout, cin, k, k],
+                device,
+            )),
+            bias: leaf(tensor(init.uniform(cout, bound), [cout], device)),
+            stride,
+            padding,
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        conv2d(
+            x,
+            self.weight.clone(),
+            Some(self.bias.clone()),
+            self.options(),
+        )
+    }
+
+    pub fn options(&self) -> ConvOptions<2> {
+        ConvOptions::new(
+            [self.stride, self.stride],
+            [self.padding, self.padding],
+            [1, 1],
+            1,
+        )
+    }
+
+    pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
+        v.tensor4(&join(prefix, "weight"), &mut self.weight);
+        v.tensor1(&join(prefix, "bias"), &mut self.bias, Kind::Param);
+    }
+}
+
+/// Fully connected layer; the weight is kept as `[in, out]` so the forward is one matmul.
+pub struct Lin {
+    pub weight_t: Tensor<2>,
+    pub bias: Tensor<1>,
+}
+
+impl Lin {
+    pub fn new(din: usize, dout: usize, init: &mut Init, device: &Device) -> Self {
+        let bound = 1.0 / (din as f32).sqrt();
+        Lin {
+            weight_t: leaf(tensor(init.uniform(din * dout, bound), [din, dout], device)),
+            bias: leaf(tensor(init.uniform(dout, bound), [dout], device)),
+        }
+    }
+
+    pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let [din, dout] = self.weight_t.dims();
+        let dims = x.dims();
+        let rows: usize = dims[..D - 1].iter().product();
+        let y = x
+            .reshape([rows, din])
+            .matmul(self.weight_t.clone())
+            .add(self.bias.clone().unsqueeze::<2>());
+        let mut out = dims;
+        out[D - 1] = dout;
+        y.reshape(out)
+    }
+
+    pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
+        v.linear_weight(&join(prefix, "weight"), &mut self.weight_t);
+        v.tensor1(&join(prefix, "bias"), &mut self.bias, Kind::Param);
+    }
+}
+
+/// BatchNorm2d (eps 1e-5, momentum 0.1, PyTorch semantics: the running variance is updated with
+/// the unbiased batch variance). Running statistics change during a training forward, hence the
+/// cells.
+pub struct Bn {
+    pub weight: Tensor<1>,
+    pub bias: Tensor<1>,
+    pub running_mean: RefCell<Tensor<1>>,
+    pub running_var: RefCell<Tensor<1>>,
+}
+
+pub const BN_EPS: f64 = 1e-5;
+const BN_MOMENTUM: f64 = 0.1;
+
+impl Bn {
+    pub fn new(c: usize, device: &Device) -> Self {
+        Bn {
+            weight: leaf(Tensor::ones([c], device)),
+            bias: leaf(Tensor::zeros([c], device)),
+            running_mean: RefCell::new(Tensor::zeros([c], device)),
+            running_var: RefCell::new(Tensor::ones([c], device)),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
+        let [n, c, h, w] = x.dims();
+        if train {
+            let count = (n * h * w) as f64;
+            let mean = x.clone().mean_dims(&[0, 2, 3]);
+            let centered = x - mean.clone();
+            let var = centered.clone().powi_scalar(2).mean_dims(&[0, 2, 3]);
+            let inv = var.clone().add_scalar(BN_EPS).sqrt().recip();
+            let y = centered * inv;
+            let mean1: Tensor<1> = mean.detach().reshape([c]);
+            let var1: Tensor<1> = var.detach().reshape([c]);
+            let unbiased = var1.mul_scalar(count / (count - 1.0).max(1.0));
+            let rm = self.running_mean.borrow().clone();
+            let rv = self.running_var.borrow().clone();
+            *self.running_mean.borrow_mut() =
+                rm.mul_scalar(1.0 - BN_MOMENTUM) + mean1.mul_scalar(BN_MOMENTUM);
+            *self.running_var.borrow_mut() =
+                rv.mul_scalar(1.0 - BN_MOMENTUM) + unbiased.mul_scalar(BN_MOMENTUM);
+            y * self.weight.clone().reshape([1, c, 1, 1]) + self.bias.clone().reshape([1, c, 1, 1])
+        } else {
+            let mean = self.running_mean.borrow().clone().detach();
+            let var = self.running_var.borrow().clone().detach();
+            let scale = self.weight.clone() * var.add_scalar(BN_EPS).sqrt().recip();
+            let shift = self.bias.clone() - mean * scale.clone();
+            x * scale.reshape([1, c, 1, 1]) + shift.reshape([1, c, 1, 1])
+        }
+    }
+
+    pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
+        v.tensor1(&join(prefix, "weight"), &mut self.weight, Kind::Param);
+        v.tensor1(&join(prefix, "bias"), &mut self.bias, Kind::Param);
+        v.tensor1(
+            &join(prefix, "running_mean"),
+            self.running_mean.get_mut(),
+            Kind::Buffer,
+        );
+        v.tensor1(
+            &join(prefix, "running_var"),
+            self.running_var.get_mut(),
+            Kind::Buffer,
+        );
+    }
+}
+
+/// A stack of `conv + ReLU` layers, named with the official `nn.Sequential` indices
+/// (0, 2, 4, ...: the ReLUs take the odd slots).
+pub struct ConvRelu {
+    pub layers: Vec<Conv>,
+}
+
+impl ConvRelu {
+    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
+        for l in &self.layers {
+            x = relu(l.forward(x));
+        }
+        x
+    }
+
+    pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
+        for (i, l) in self.layers.iter_mut().enumerate() {
+            l.visit(&join(prefix, &(2 * i).to_string()), v);
+        }
+    }
+}

@@ -1,0 +1,13 @@
+//! The RPIN network in burn: backend-agnostic, no I/O and no simulation.
+
+pub mod backbone;
+pub mod config;
+pub mod interaction;
+pub mod layers;
+pub mod loss;
+pub mod net;
+pub mod roi_align;
+pub mod weights;
+
+pub use config::{Interaction, RpinConfig};
+pub use net::{Batch, Outputs, Rpin, Trace};

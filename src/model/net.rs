@@ -1,0 +1,427 @@
+//! `Net` of `rpin/models/rpcin.py`: backbone, RoIAlign, roi2state, one interaction network per
+//! history slot, predictor, and the box / mask / success heads. The rollout stays in feature
+//! space.
+
+use burn::tensor::activation::{relu, sigmoid};
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::backbone::Hourglass;
+use super::config::RpinConfig;
+use super::interaction::{InterNet, Pairs};
+use super::layers::{join, Conv, ConvRelu, Init, Lin, Visitor};
+use super::roi_align::{roi_align, Roi};
+
+pub struct Rpin {
+    pub cfg: RpinConfig,
+    backbone: Hourglass,
+    roi2state: ConvRelu,
+    graph: Vec<InterNet>,
+    predictor: ConvRelu,
+    bbox_decoder: Lin,
+    mask_decoder: Option<(Lin, Lin)>,
+    seq_feature: Option<(Lin, Lin)>,
+    seq_score: Option<Lin>,
+}
+
+/// One batch of model inputs.
+pub struct Batch {
+    /// `[B, N, C, H, W]`, RGB in [0, 1].
+    pub images: Tensor<5>,
+    /// `B*N*O` RoIs in (b, t, o) order; column 0 is the image index `b*N + t`.
+    pub rois: Vec<Roi>,
+    /// `B*O*O` pair validity, `pairs[b][i][j]` = valid_i * valid_j.
+    pub pair_valid: Vec<f32>,
+    /// `B*O` success-head weights (`g_idx[b, o*(O-1), 2]` officially).
+    pub object_weight: Vec<f32>,
+    pub batch: usize,
+    pub objects: usize,
+}
+
+impl Batch {
+    /// From pixel boxes `[B][N][O]` (x1, y1, x2, y2) and per-object validity `[B][O]`.
+    pub fn new(images: Tensor<5>, boxes: &[f32], valid: &[f32], objects: usize) -> Self {
+        let [b, n, _, _, _] = images.dims();
+        let mut rois = Vec::with_capacity(b * n * objects);
+        for bi in 0..b {
+            for t in 0..n {
+                for o in 0..objects {
+                    let k = ((bi * n + t) * objects + o) * 4;
+                    rois.push([
+                        (bi * n + t) as f32,
+                        boxes[k],
+                        boxes[k + 1],
+                        boxes[k + 2],
+                        boxes[k + 3],
+                    ]);
+                }
+            }
+        }
+        let mut pair_valid = vec![0f32; b * objects * objects];
+        let mut object_weight = vec![0f32; b * objects];
+        for bi in 0..b {
+            let v = &valid[bi * objects..(bi + 1) * objects];
+            for i in 0..objects {
+                for j in 0..objects {
+                    if i != j {
+                        pair_valid[(bi * objects + i) * objects + j] = v[i] * v[j];
+                    }
+                }
+                let first = if i == 0 { 1 } else { 0 };
+                object_weight[bi * objects + i] = v[i] * v[first];
+            }
+        }
+        Batch {
+            images,
+            rois,
+            pair_valid,
+            object_weight,
+            batch: b,
+            objects,
+        }
+    }
+
+    /// From the official tensors: `rois` `(B, N, O, 5)` and `g_idx` `(B, O*(O-1), 3)`.
+    pub fn from_official(
+        images: Tensor<5>,
+        rois: &[f32],
+        g_idx: &[i64],
+        objects: usize,
+    ) -> Result<Self, String> {
+        let [b, n, _, _, _] = images.dims();
+        if rois.len() != b * n * objects * 5 {
+            return Err(format!(
+                "rois has {} values, expected B*N*O*5 = {}",
+                rois.len(),
+                b * n * objects * 5
+            ));
+        }
+        let rows = objects * (objects - 1);
+        if g_idx.len() != b * rows * 3 {
+            return Err(format!(
+                "g_idx has {} values, expected B*O*(O-1)*3 = {}",
+                g_idx.len(),
+                b * rows * 3
+            ));
+        }
+        let rois = rois
+            .chunks_exact(5)
+            .map(|c| [c[0], c[1], c[2], c[3], c[4]])
+            .collect();
+        let mut pair_valid = vec![0f32; b * objects * objects];
+        let mut object_weight = vec![0f32; b * objects];
+        for bi in 0..b {
+            for r in 0..rows {
+                let g = &g_idx[(bi * rows + r) * 3..(bi * rows + r) * 3 + 3];
+                let (i, j) = (g[0] as usize, g[1] as usize);
+                // The official model sums each block of O-1 rows into receiver r / (O-1).
+                if i != r / (objects - 1) || j >= objects || i == j {
+                    return Err(format!(
+                        "g_idx row {r} of sample {bi} is ({i}, {j}); the official pair order \
+                         (i-major, j != i ascending) is required"
+                    ));
+                }
+                pair_valid[(bi * objects + i) * objects + j] = g[2] as f32;
+                if r % (objects - 1) == 0 {
+                    object_weight[bi * objects + i] = g[2] as f32;
+                }
+            }
+        }
+        Ok(Batch {
+            images,
+            rois,
+            pair_valid,
+            object_weight,
+            batch: b,
+            objects,
+        })
+    }
+}
+
+pub struct Outputs {
+    /// `[B, T, O, 4]` normalised (xc, yc, w, h).
+    pub boxes: Tensor<4>,
+    /// `[B, T, O, M, M]` probabilities.
+    pub masks: Option<Tensor<5>>,
+    /// `[B]` success probability.
+    pub score: Option<Tensor<1>>,
+}
+
+/// Intermediate tensors, named as in the parity fixtures.
+#[derive(Default)]
+pub struct Trace {
+    pub tensors: Vec<(String, Tensor<4>)>,
+    pub graph0: Option<Tensor<4>>,
+}
+
+impl Rpin {
+    pub fn new(cfg: &RpinConfig, seed: u64, device: &Device) -> Result<Self, String> {
+        cfg.validate()?;
+        if cfg.n_extra_roi_f > 0 && cfg.ve_feat_dim != cfg.in_feat_dim {
+            return Err(
+                "extra roi2state layers need ve_feat_dim == in_feat_dim (as officially)".into(),
+            );
+        }
+        let mut init = Init::new(seed);
+        let d = cfg.in_feat_dim;
+        let p = cfg.roi_pool_size;
+        let f = d * p * p;
+        let backbone = Hourglass::new(
+            &cfg.backbone,
+            cfg.image_channels,
+            cfg.ve_feat_dim,
+            &mut init,
+            device,
+        );
+        let mut roi2state = vec![Conv::new(cfg.ve_feat_dim, d, 3, 1, 1, &mut init, device)];
+        for _ in 0..cfg.n_extra_roi_f {
+            roi2state.push(Conv::new(
+                cfg.ve_feat_dim,
+                d,
+                cfg.extra_f_kernel,
+                1,
+                cfg.extra_f_padding,
+                &mut init,
+                device,
+            ));
+        }
+        let graph = (0..cfg.input_size)
+            .map(|_| InterNet::new(cfg, &mut init, device))
+            .collect();
+        let mut predictor = vec![Conv::new(d * cfg.input_size, d, 1, 1, 0, &mut init, device)];
+        for _ in 0..cfg.n_extra_pred_f {
+            predictor.push(Conv::new(
+                d,
+                d,
+                cfg.extra_f_kernel,
+                1,
+                cfg.extra_f_padding,
+                &mut init,
+                device,
+            ));
+        }
+        let bbox_decoder = Lin::new(f, 4, &mut init, device);
+        let mask_decoder = cfg.has_mask().then(|| {
+            (
+                Lin::new(f, d, &mut init, device),
+                Lin::new(d, cfg.mask_size * cfg.mask_size, &mut init, device),
+            )
+        });
+        let (seq_feature, seq_score) = if cfg.has_classifier() {
+            (
+                Some((
+                    Lin::new(f, 4 * d, &mut init, device),
+                    Lin::new(4 * d, d, &mut init, device),
+                )),
+                Some(Lin::new(
+                    d * cfg.seq_picked_states.len(),
+                    1,
+                    &mut init,
+                    device,
+                )),
+            )
+        } else {
+            (None, None)
+        };
+        Ok(Rpin {
+            cfg: cfg.clone(),
+            backbone,
+            roi2state: ConvRelu { layers: roi2state },
+            graph,
+            predictor: ConvRelu { layers: predictor },
+            bbox_decoder,
+            mask_decoder,
+            seq_feature,
+            seq_score,
+        })
+    }
+
+    pub fn device(&self) -> Device {
+        self.bbox_decoder.bias.device()
+    }
+
+    /// Visits every tensor under its official `state_dict` name.
+    pub fn visit(&mut self, v: &mut dyn Visitor) {
+        self.backbone.visit("backbone", v);
+        self.roi2state.visit("roi2state", v);
+        for (j, g) in self.graph.iter_mut().enumerate() {
+            g.visit(&format!("graph.{j}"), v);
+        }
+        self.predictor.visit("predictor", v);
+        self.bbox_decoder.visit("bbox_decoder", v);
+        if let Some((a, b)) = &mut self.mask_decoder {
+            a.visit("mask_decoder.0", v);
+            b.visit("mask_decoder.2", v);
+        }
+        if let Some((a, b)) = &mut self.seq_feature {
+            a.visit("seq_feature.0", v);
+            b.visit("seq_feature.2", v);
+        }
+        if let Some(s) = &mut self.seq_score {
+            s.visit(&join("seq_score", "0"), v);
+        }
+    }
+
+    /// Backbone, RoIAlign and roi2state: `[B*N*O, D, P, P]` initial states in (b, t, o) order.
+    pub fn encode(&self, batch: &Batch, train: bool, trace: Option<&mut Trace>) -> Tensor<4> {
+        let [b, n, c, h, w] = batch.images.dims();
+        let x = batch.images.clone().reshape([b * n, c, h, w]);
+        let feats = self.backbone.forward(x, train);
+        let pooled = roi_align(
+            feats.clone(),
+            &batch.rois,
+            self.cfg.roi_pool_size,
+            self.cfg.roi_pool_spatial_scale,
+            self.cfg.roi_pool_sampling_ratio,
+        );
+        let state = self.roi2state.forward(pooled.clone());
+        if let Some(t) = trace {
+            t.tensors.push(("backbone_out".into(), feats));
+            t.tensors.push(("roi_align_out".into(), pooled));
+            t.tensors.push(("init_state".into(), state.clone()));
+        }
+        state
+    }
+
+    fn pairs(&self, batch: &Batch, device: &Device) -> Pairs {
+        let o = batch.objects;
+        let valid = Tensor::from_data(
+            TensorData::new(batch.pair_valid.clone(), [batch.batch, o, o, 1]),
+            device,
+        );
+        let off: Vec<f32> = (0..o * o)
+            .map(|k| if k / o == k % o { 0.0 } else { 1.0 })
+            .collect();
+        let offdiag = Tensor::from_data(TensorData::new(off, [1, o, o, 1]), device);
+        Pairs { valid, offdiag }
+    }
+
+    /// The whole model: encode the k history frames, then roll out `num_rollouts` steps.
+    pub fn forward(
+        &self,
+        batch: &Batch,
+        num_rollouts: usize,
+        train: bool,
+        mut trace: Option<&mut Trace>,
+    ) -> Result<Outputs, String> {
+        let cfg = &self.cfg;
+        let [b, n, c, h, w] = batch.images.dims();
+        if n != cfg.input_size {
+            return Err(format!(
+                "the model takes {} history frames, the batch has {n}",
+                cfg.input_size
+            ));
+        }
+        if c != cfg.image_channels {
+            return Err(format!(
+                "the model takes {} image channels, the batch has {c}",
+                cfg.image_channels
+            ));
+        }
+        if h % 4 != 0 || w % 4 != 0 || h == 0 || w == 0 {
+            return Err(format!(
+                "image size {h}x{w} must be a positive multiple of 4"
+            ));
+        }
+        let o = batch.objects;
+        if o < 2 || batch.rois.len() != b * n * o {
+            return Err(format!(
+                "expected {} RoIs (B={b}, N={n}, O={o}), got {}",
+                b * n * o,
+                batch.rois.len()
+            ));
+        }
+        if let Some(bad) = batch.rois.iter().flatten().find(|v| !v.is_finite()) {
+            return Err(format!("RoI coordinate {bad} is not finite"));
+        }
+        if cfg.has_classifier() && num_rollouts < cfg.min_rollouts_for_classifier() {
+            return Err(format!(
+                "the success classifier needs at least {} rollout steps",
+                cfg.min_rollouts_for_classifier()
+            ));
+        }
+        let device = batch.images.device();
+        let d = cfg.in_feat_dim;
+        let p = cfg.roi_pool_size;
+        let f = d * p * p;
+        let init = self.encode(batch, train, trace.as_deref_mut());
+        let pairs = self.pairs(batch, &device);
+        // Slot t holds [B*O, D, P, P] for history frame t.
+        let init = init.reshape([b, n, o, d * p * p]);
+        let mut slots: Vec<Tensor<4>> = (0..n)
+            .map(|t| {
+                init.clone()
+                    .slice([0..b, t..t + 1, 0..o, 0..f])
+                    .reshape([b * o, d, p, p])
+            })
+            .collect();
+        let mut buffer: Vec<Tensor<4>> = if cfg.has_classifier() {
+            slots.clone()
+        } else {
+            vec![]
+        };
+        let mut boxes = Vec::with_capacity(num_rollouts);
+        let mut masks = Vec::new();
+        for step in 0..num_rollouts {
+            let c: Vec<Tensor<4>> = slots
+                .iter()
+                .zip(&self.graph)
+                .map(|(s, g)| g.forward(s.clone(), b, &pairs))
+                .collect();
+            if step == 0 {
+                if let Some(t) = trace.as_deref_mut() {
+                    t.graph0 = Some(c[0].clone());
+                }
+            }
+            let s = self.predictor.forward(Tensor::cat(c, 1));
+            if step == 0 {
+                if let Some(t) = trace.as_deref_mut() {
+                    t.tensors.push(("step0_state".into(), s.clone()));
+                }
+            }
+            let flat = s.clone().reshape([b, o, f]);
+            boxes.push(self.bbox_decoder.forward(flat.clone()));
+            if let Some((m1, m2)) = &self.mask_decoder {
+                masks.push(sigmoid(m2.forward(relu(m1.forward(flat)))));
+            }
+            if cfg.has_classifier() {
+                buffer.push(s.clone());
+            }
+            slots.remove(0);
+            slots.push(s);
+        }
+        let boxes = Tensor::stack::<4>(boxes, 1); // [B, T, O, 4]
+        let masks = (!masks.is_empty()).then(|| {
+            let m = cfg.mask_size;
+            Tensor::stack::<4>(masks, 1).reshape([b, num_rollouts, o, m, m])
+        });
+        let score = match (&self.seq_feature, &self.seq_score) {
+            (Some((f1, f2)), Some(sc)) => {
+                let picked = &cfg.seq_picked_states;
+                let k = picked.len();
+                let states: Vec<Tensor<3>> = picked
+                    .iter()
+                    .map(|&i| buffer[i].clone().reshape([b, o, f]))
+                    .collect();
+                let x = Tensor::cat(states, 0); // [K*B, O, F]
+                let feat = relu(f2.forward(relu(f1.forward(x)))); // [K*B, O, D]
+                let feat = feat.reshape([k, b, o, d]);
+                let wts: Tensor<4> = Tensor::from_data(
+                    TensorData::new(batch.object_weight.clone(), [1, b, o, 1]),
+                    &device,
+                );
+                let num = (feat * wts.clone()).sum_dim(2); // [K, B, 1, D]
+                let den = wts.sum_dim(2); // [1, B, 1, 1]
+                let pooled = (num / den).reshape([k, b, d]);
+                // Feature-major flattening: index = d * K + picked.
+                let pooled = pooled.permute([1, 2, 0]).reshape([b, d * k]);
+                Some(sigmoid(sc.forward(pooled)).reshape([b]))
+            }
+            _ => None,
+        };
+        Ok(Outputs {
+            boxes,
+            masks,
+            score,
+        })
+    }
+}

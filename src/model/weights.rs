@@ -1,0 +1,474 @@
+//! Weights in and out: official `state_dict`s (safetensors, or `.pth` as the official trainer
+//! saves them) and rpin's own files (safetensors with the model config inside, so a file can
+//! never be loaded into the wrong architecture).
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt;
+
+use burn::tensor::{Device, Tensor, TensorData};
+
+use super::config::RpinConfig;
+use super::layers::{Kind, Visitor};
+use super::net::Rpin;
+
+/// A tensor on the host, in the official layout.
+#[derive(Clone, Debug)]
+pub struct HostTensor {
+    pub shape: Vec<usize>,
+    pub data: Vec<f32>,
+}
+
+/// Everything that is wrong with a weights file, each problem named.
+#[derive(Debug, Clone, PartialEq)]
+pub enum WeightsError {
+    /// Not a weights file at all, or cut short.
+    Unreadable(String),
+    /// Readable, but does not fit the model: every missing, unexpected or mis-shaped tensor.
+    Mismatch(Vec<String>),
+    /// An rpin file made for another configuration.
+    WrongConfig(String),
+}
+
+impl fmt::Display for WeightsError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            WeightsError::Unreadable(s) => write!(f, "unreadable weights: {s}"),
+            WeightsError::WrongConfig(s) => write!(f, "weights for another model: {s}"),
+            WeightsError::Mismatch(list) => {
+                write!(
+                    f,
+                    "weights do not fit the model ({} problems): ",
+                    list.len()
+                )?;
+                write!(f, "{}", list.join("; "))
+            }
+        }
+    }
+}
+
+impl std::error::Error for WeightsError {}
+
+pub type TensorMap = HashMap<String, HostTensor>;
+
+fn is_counter(name: &str) -> bool {
+    name.ends_with("num_batches_tracked")
+}
+
+/// Reads a safetensors file into host tensors. Integer tensors (BatchNorm's
+/// `num_batches_tracked`) are skipped; float16/64 are widened or narrowed to f32.
+pub fn read_safetensors(
+    bytes: &[u8],
+) -> Result<(TensorMap, BTreeMap<String, String>), WeightsError> {
+    use safetensors::{Dtype, SafeTensors};
+    let (_, meta) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| WeightsError::Unreadable(format!("not a safetensors file ({e})")))?;
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| WeightsError::Unreadable(format!("corrupt safetensors file ({e})")))?;
+    let mut out = TensorMap::new();
+    for (name, view) in st.tensors() {
+        let raw = view.data();
+        let data: Vec<f32> = match view.dtype() {
+            Dtype::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            Dtype::F64 => raw
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+                .collect(),
+            Dtype::I64 | Dtype::I32 if is_counter(&name) => continue,
+            other => {
+                return Err(WeightsError::Unreadable(format!(
+                    "tensor {name} has dtype {other:?}; float32 expected"
+                )))
+            }
+        };
+        out.insert(
+            name,
+            HostTensor {
+                shape: view.shape().to_vec(),
+                data,
+            },
+        );
+    }
+    let meta = meta.metadata().clone().unwrap_or_default();
+    Ok((out, meta.into_iter().collect()))
+}
+
+/// Reads an official checkpoint (`torch.save({'arch', 'model': state_dict})`), stripping the
+/// `module.` prefix that `DataParallel` adds.
+#[cfg(feature = "native")]
+pub fn read_pth(path: &std::path::Path) -> Result<TensorMap, WeightsError> {
+    use pytorch_reader::{DType, PytorchReader};
+    let reader = PytorchReader::with_top_level_key(path, "model")
+        .or_else(|_| PytorchReader::new(path))
+        .map_err(|e| {
+            WeightsError::Unreadable(format!(
+                "{}: not a PyTorch checkpoint ({e})",
+                path.display()
+            ))
+        })?;
+    let mut out = TensorMap::new();
+    for (name, t) in reader.tensors() {
+        let name = name.strip_prefix("module.").unwrap_or(name).to_string();
+        if is_counter(&name) {
+            continue;
+        }
+        let raw = t
+            .read()
+            .map_err(|e| WeightsError::Unreadable(format!("{}: {e}", path.display())))?;
+        let data = match t.dtype() {
+            DType::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_ne_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            DType::F64 => raw
+                .chunks_exact(8)
+                .map(|c| f64::from_ne_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+                .collect(),
+            other => {
+                return Err(WeightsError::Unreadable(format!(
+                    "tensor {name} has dtype {other:?}; float32 expected"
+                )))
+            }
+        };
+        out.insert(
+            name,
+            HostTensor {
+                shape: t.shape().to_vec(),
+                data,
+            },
+        );
+    }
+    Ok(out)
+}
+
+/// Reads any supported weights file from disk: `.pth` (zip) or safetensors.
+#[cfg(feature = "native")]
+pub fn read_file(
+    path: &std::path::Path,
+) -> Result<(TensorMap, BTreeMap<String, String>), WeightsError> {
+    let bytes = std::fs::read(path)
+        .map_err(|e| WeightsError::Unreadable(format!("{}: {e}", path.display())))?;
+    if bytes.starts_with(b"PK\x03\x04") || bytes.first() == Some(&0x80) {
+        Ok((read_pth(path)?, BTreeMap::new()))
+    } else {
+        read_safetensors(&bytes).map_err(|e| match e {
+            WeightsError::Unreadable(s) => {
+                WeightsError::Unreadable(format!("{}: {s}", path.display()))
+            }
+            other => other,
+        })
+    }
+}
+
+struct Loader<'a> {
+    src: &'a mut TensorMap,
+    device: Device,
+    problems: Vec<String>,
+}
+
+impl Loader<'_> {
+    fn take(&mut self, name: &str, expected: &[usize]) -> Option<Vec<f32>> {
+        match self.src.remove(name) {
+            None => {
+                self.problems.push(format!(
+                    "missing tensor {name} (expected shape {expected:?})"
+                ));
+                None
+            }
+            Some(t) if t.shape != expected => {
+                self.problems.push(format!(
+                    "tensor {name} has shape {:?}, expected {expected:?}",
+                    t.shape
+                ));
+                None
+            }
+            Some(t) if t.data.len() != expected.iter().product::<usize>() => {
+                self.problems
+                    .push(format!("tensor {name} holds too few values"));
+                None
+            }
+            Some(t) => Some(t.data),
+        }
+    }
+
+    fn fresh<const D: usize>(&self, data: Vec<f32>, shape: [usize; D], kind: Kind) -> Tensor<D> {
+        let t = Tensor::from_data(TensorData::new(data, shape), &self.device);
+        if kind == Kind::Param {
+            super::layers::leaf(t)
+        } else {
+            t
+        }
+    }
+}
+
+impl Visitor for Loader<'_> {
+    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
+        let shape = t.dims();
+        if let Some(d) = self.take(name, &shape) {
+            *t = self.fresh(d, shape, kind);
+        }
+    }
+    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
+        let shape = t.dims();
+        if let Some(d) = self.take(name, &shape) {
+            *t = self.fresh(d, shape, Kind::Param);
+        }
+    }
+    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
+        let [din, dout] = t.dims();
+        if let Some(d) = self.take(name, &[dout, din]) {
+            // Official [out, in] -> stored [in, out].
+            let mut tr = vec![0f32; d.len()];
+            for o in 0..dout {
+                for i in 0..din {
+                    tr[i * dout + o] = d[o * din + i];
+                }
+            }
+            *t = self.fresh(tr, [din, dout], Kind::Param);
+        }
+    }
+}
+
+/// Loads official-named tensors into the model; every problem is reported at once and the
+/// model is left untouched unless all tensors fit.
+pub fn load_into(model: &mut Rpin, mut tensors: TensorMap) -> Result<(), WeightsError> {
+    // Check first on a copy of the shapes, so a failed load changes nothing.
+    let expected = named_shapes(model);
+    let mut problems = Vec::new();
+    for (name, shape) in &expected {
+        match tensors.get(name) {
+            None => problems.push(format!("missing tensor {name} (expected shape {shape:?})")),
+            Some(t) if &t.shape != shape => problems.push(format!(
+                "tensor {name} has shape {:?}, expected {shape:?}",
+                t.shape
+            )),
+            Some(t) if t.data.len() != shape.iter().product::<usize>() => {
+                problems.push(format!("tensor {name} holds too few values"))
+            }
+            Some(t) if t.data.iter().any(|v| !v.is_finite()) => {
+                problems.push(format!("tensor {name} holds NaN or infinite values"))
+            }
+            _ => {}
+        }
+    }
+    let known: std::collections::HashSet<&String> = expected.iter().map(|(n, _)| n).collect();
+    let mut unexpected: Vec<&String> = tensors.keys().filter(|k| !known.contains(k)).collect();
+    unexpected.sort();
+    for k in unexpected {
+        problems.push(format!(
+            "unexpected tensor {k} (shape {:?})",
+            tensors[k].shape
+        ));
+    }
+    if !problems.is_empty() {
+        return Err(WeightsError::Mismatch(problems));
+    }
+    let mut loader = Loader {
+        src: &mut tensors,
+        device: model.device(),
+        problems: Vec::new(),
+    };
+    model.visit(&mut loader);
+    if loader.problems.is_empty() {
+        Ok(())
+    } else {
+        Err(WeightsError::Mismatch(loader.problems))
+    }
+}
+
+struct Shapes(Vec<(String, Vec<usize>)>, usize, usize);
+
+impl Visitor for Shapes {
+    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
+        let n = t.dims()[0];
+        if kind == Kind::Param {
+            self.1 += n;
+        } else {
+            self.2 += n;
+        }
+        self.0.push((name.to_string(), vec![n]));
+    }
+    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
+        let s = t.dims();
+        self.1 += s.iter().product::<usize>();
+        self.0.push((name.to_string(), s.to_vec()));
+    }
+    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
+        let [i, o] = t.dims();
+        self.1 += i * o;
+        self.0.push((name.to_string(), vec![o, i]));
+    }
+}
+
+/// Every tensor name with its official shape.
+pub fn named_shapes(model: &mut Rpin) -> Vec<(String, Vec<usize>)> {
+    let mut s = Shapes(Vec::new(), 0, 0);
+    model.visit(&mut s);
+    s.0
+}
+
+/// (trainable parameters, BatchNorm buffer elements).
+pub fn param_count(model: &mut Rpin) -> (usize, usize) {
+    let mut s = Shapes(Vec::new(), 0, 0);
+    model.visit(&mut s);
+    (s.1, s.2)
+}
+
+struct Exporter(Vec<(String, HostTensor)>);
+
+fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+    t.to_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap_or_default()
+}
+
+impl Visitor for Exporter {
+    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, _: Kind) {
+        self.0.push((
+            name.into(),
+            HostTensor {
+                shape: t.dims().to_vec(),
+                data: host(t),
+            },
+        ));
+    }
+    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
+        self.0.push((
+            name.into(),
+            HostTensor {
+                shape: t.dims().to_vec(),
+                data: host(t),
+            },
+        ));
+    }
+    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
+        let [din, dout] = t.dims();
+        let d = host(t);
+        let mut tr = vec![0f32; d.len()];
+        for i in 0..din {
+            for o in 0..dout {
+                tr[o * din + i] = d[i * dout + o];
+            }
+        }
+        self.0.push((
+            name.into(),
+            HostTensor {
+                shape: vec![dout, din],
+                data: tr,
+            },
+        ));
+    }
+}
+
+/// All tensors under official names and layouts.
+pub fn export(model: &mut Rpin) -> Vec<(String, HostTensor)> {
+    let mut e = Exporter(Vec::new());
+    model.visit(&mut e);
+    e.0
+}
+
+pub const FORMAT_KEY: &str = "format";
+pub const FORMAT_VALUE: &str = "rpin-weights-v1";
+pub const CONFIG_KEY: &str = "rpin_config";
+
+/// Serialises named tensors as safetensors with the given metadata.
+pub fn write_safetensors(
+    tensors: &[(String, HostTensor)],
+    metadata: BTreeMap<String, String>,
+) -> Result<Vec<u8>, String> {
+    use safetensors::tensor::{serialize, TensorView};
+    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+        .iter()
+        .map(|(n, t)| {
+            (
+                n.clone(),
+                t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                t.shape.clone(),
+            )
+        })
+        .collect();
+    let views = bytes
+        .iter()
+        .map(|(n, b, s)| {
+            TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                .map(|v| (n.clone(), v))
+                .map_err(|e| e.to_string())
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    serialize(views, Some(metadata.into_iter().collect())).map_err(|e| e.to_string())
+}
+
+/// rpin's weights file: the official-named tensors plus the config that built them.
+pub fn save_bytes(model: &mut Rpin, extra: BTreeMap<String, String>) -> Result<Vec<u8>, String> {
+    let mut meta = extra;
+    meta.insert(FORMAT_KEY.into(), FORMAT_VALUE.into());
+    meta.insert(
+        CONFIG_KEY.into(),
+        serde_json::to_string(&model.cfg).map_err(|e| e.to_string())?,
+    );
+    write_safetensors(&export(model), meta)
+}
+
+/// The config stored in an rpin weights file.
+pub fn config_of(meta: &BTreeMap<String, String>) -> Result<RpinConfig, WeightsError> {
+    if meta.get(FORMAT_KEY).map(String::as_str) != Some(FORMAT_VALUE) {
+        return Err(WeightsError::Unreadable(
+            "no rpin config inside (an official state_dict needs --config)".into(),
+        ));
+    }
+    let text = meta
+        .get(CONFIG_KEY)
+        .ok_or_else(|| WeightsError::Unreadable("rpin file without its config".into()))?;
+    serde_json::from_str(text)
+        .map_err(|e| WeightsError::Unreadable(format!("stored config is invalid ({e})")))
+}
+
+/// Builds the model stored in an rpin weights file. With `expect`, the stored config must be
+/// that one.
+pub fn load_bytes(
+    bytes: &[u8],
+    expect: Option<&RpinConfig>,
+    device: &Device,
+) -> Result<Rpin, WeightsError> {
+    let (tensors, meta) = read_safetensors(bytes)?;
+    let cfg = match config_of(&meta) {
+        Ok(c) => c,
+        Err(e) => match expect {
+            Some(c) => {
+                if meta.contains_key(FORMAT_KEY) {
+                    return Err(e);
+                }
+                c.clone()
+            }
+            None => return Err(e),
+        },
+    };
+    if let Some(want) = expect {
+        if !same_architecture(want, &cfg) {
+            return Err(WeightsError::WrongConfig(format!(
+                "the file holds a '{}' model, '{}' was asked for",
+                cfg.name, want.name
+            )));
+        }
+    }
+    let mut model = Rpin::new(&cfg, 0, device).map_err(WeightsError::WrongConfig)?;
+    load_into(&mut model, tensors)?;
+    Ok(model)
+}
+
+/// Two configs build the same tensors (names and shapes), whatever their training settings.
+pub fn same_architecture(a: &RpinConfig, b: &RpinConfig) -> bool {
+    let strip = |c: &RpinConfig| {
+        let mut c = c.clone();
+        c.name.clear();
+        c.pred_size_train = 0;
+        c.pred_size_test = 0;
+        c.loss = RpinConfig::simb().loss;
+        c.solver = RpinConfig::simb().solver;
+        c
+    };
+    strip(a) == strip(b)
+}

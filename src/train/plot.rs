@@ -1,0 +1,62 @@
+//! Loss and validation curves from a run's JSONL log, as a PNG.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+
+pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
+    let text = std::fs::read_to_string(log).map_err(|e| e.to_string())?;
+    let mut train = Vec::new();
+    let mut val = Vec::new();
+    for line in text.lines() {
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
+            continue;
+        };
+        let step = v["step"].as_f64().unwrap_or(0.0);
+        match v["kind"].as_str() {
+            Some("train") => {
+                if let Some(l) = v["loss"].as_f64() {
+                    train.push((step, l.max(1e-9)));
+                }
+            }
+            Some("val") => {
+                if let Some(e) = v["error_x1000"].as_f64() {
+                    val.push((step, (e / 1e3).max(1e-9)));
+                }
+            }
+            _ => {}
+        }
+    }
+    if train.is_empty() {
+        return Err("no training records to plot".into());
+    }
+    let root = BitMapBackend::new(out, (900, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let xmax = train.iter().chain(&val).map(|p| p.0).fold(1.0, f64::max);
+    let ys: Vec<f64> = train.iter().chain(&val).map(|p| p.1).collect();
+    let ymin = ys.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-9);
+    let ymax = ys.iter().cloned().fold(0.0, f64::max).max(ymin * 10.0);
+    let mut chart = ChartBuilder::on(&root)
+        .margin(15)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0f64..xmax, (ymin..ymax).log_scale())
+        .map_err(|e| e.to_string())?;
+    chart
+        .configure_mesh()
+        .x_desc("step")
+        .y_desc("loss / validation error")
+        .draw()
+        .map_err(|e| e.to_string())?;
+    chart
+        .draw_series(LineSeries::new(train, &BLUE))
+        .map_err(|e| e.to_string())?
+        .label("training loss");
+    if !val.is_empty() {
+        chart
+            .draw_series(LineSeries::new(val, RED.stroke_width(2)))
+            .map_err(|e| e.to_string())?
+            .label("validation error on [0,T]");
+    }
+    root.present().map_err(|e| e.to_string())
+}
