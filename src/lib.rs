@@ -10,6 +10,8 @@ pub mod render;
 pub mod sim;
 
 #[cfg(feature = "native")]
+pub mod bench;
+#[cfg(feature = "native")]
 pub mod parity;
 #[cfg(feature = "native")]
 pub mod train;

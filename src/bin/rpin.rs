@@ -1,14 +1,19 @@
-use std::path::PathBuf;
+//! `rpin`: the sandbox, the model and the evaluation from the command line. Each subcommand is
+//! a thin wrapper over a library function; any error prints one line and exits 2.
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use burn::tensor::Device;
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
+use rpin::model::{Rpin, RpinConfig};
+use rpin::render::render_simb_video_frame;
+use rpin::sim::simb::{bench_videos_per_sec, write_dataset_json, SimbConfig};
 
 #[derive(Parser)]
-#[command(
-    name = "rpin",
-    about = "RPIN tools: sandbox, model, parity, evaluation"
-)]
+#[command(name = "rpin", about = "Region Proposal Interaction Networks (RPIN) tools")]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -16,12 +21,93 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Check the port against an official parity fixture.
-    Parity { dir: PathBuf },
+    /// Generate simulated datasets.
+    #[command(subcommand)]
+    Sim(SimCmd),
+    /// Render frames as PNG.
+    #[command(subcommand)]
+    Render(RenderCmd),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCmd),
     /// Model facts.
+    #[command(subcommand)]
+    Model(ModelCmd),
+    /// Check the port against an official parity fixture folder.
+    Parity { dir: PathBuf },
+}
+
+#[derive(Args)]
+struct TableArgs {
+    /// Number of balls (radius 2 each).
+    #[arg(long, default_value_t = 3)]
+    balls: usize,
+    /// Frames per video (frame 0 included).
+    #[arg(long, default_value_t = 100)]
+    frames: usize,
+}
+
+impl TableArgs {
+    fn config(&self) -> SimbConfig {
+        let mut cfg = SimbConfig::with_balls(self.balls);
+        cfg.frames = self.frames;
+        cfg
+    }
+}
+
+#[derive(Subcommand)]
+enum SimCmd {
+    /// SimB billiard videos as JSON (positions and velocities per frame and ball).
+    Simb {
+        #[arg(long)]
+        videos: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        table: TableArgs,
+    },
+}
+
+#[derive(Subcommand)]
+enum RenderCmd {
+    /// One frame of the SimB video generated from a seed.
+    Simb {
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 0)]
+        frame: usize,
+        #[arg(long)]
+        out: PathBuf,
+        /// Render at this many times the table resolution.
+        #[arg(long, default_value_t = 1)]
+        scale: usize,
+        #[command(flatten)]
+        table: TableArgs,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Sandbox speed on one core: SimB videos/s and PHYRE actions/s.
+    Sim {
+        #[arg(long, default_value_t = 3.0)]
+        secs: f64,
+    },
+    /// Batch-1 prediction timings for SimB (k=4, T=20) and PHYRE (k=1, T=10).
     Model {
-        #[command(subcommand)]
-        what: ModelCmd,
+        #[arg(long, default_value_t = 10)]
+        reps: usize,
+    },
+    /// Training samples per second, with the time per phase.
+    Train {
+        #[arg(long, default_value = "simb")]
+        config: String,
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        #[arg(long, default_value_t = 5)]
+        steps: u64,
     },
 }
 
@@ -29,54 +115,129 @@ enum Cmd {
 enum ModelCmd {
     /// Parameter counts of a configuration.
     Info {
+        /// simb, phyre, phyre-plan, simb-small or phyre-small.
         #[arg(long, default_value = "simb")]
         config: String,
     },
 }
 
-fn main() -> ExitCode {
-    let cli = Cli::parse();
+fn io_err(path: &Path, e: impl std::fmt::Display) -> String {
+    format!("{}: {e}", path.display())
+}
+
+fn preset(name: &str) -> Result<RpinConfig, String> {
+    RpinConfig::preset(name)
+}
+
+fn run(cli: Cli) -> Result<ExitCode, String> {
     let device = Device::flex();
     match cli.cmd {
-        Cmd::Parity { dir } => match rpin::parity::run(&dir, &device) {
-            Ok(r) => {
-                for l in &r.lines {
-                    println!("{l}");
-                }
-                println!("max_abs_diff {:.3e}", r.max_diff);
-                if r.failed {
-                    ExitCode::from(1)
-                } else {
-                    ExitCode::SUCCESS
-                }
+        Cmd::Sim(SimCmd::Simb {
+            videos,
+            seed,
+            out,
+            table,
+        }) => {
+            let cfg = table.config();
+            cfg.validate().map_err(|e| e.to_string())?;
+            let file = File::create(&out).map_err(|e| io_err(&out, e))?;
+            write_dataset_json(BufWriter::new(file), &cfg, videos, seed).map_err(|e| e.to_string())?;
+        }
+        Cmd::Render(RenderCmd::Simb {
+            seed,
+            frame,
+            out,
+            scale,
+            table,
+        }) => {
+            let img = render_simb_video_frame(&table.config(), seed, frame, scale)
+                .map_err(|e| e.to_string())?;
+            save_png(&out, &img.data, img.width, img.height)?;
+        }
+        Cmd::Bench(BenchCmd::Sim { secs }) => {
+            if !(secs.is_finite() && secs > 0.0 && secs <= 3600.0) {
+                return Err(format!("--secs must be in (0, 3600], got {secs}"));
             }
-            Err(e) => {
-                eprintln!("error: {e}");
-                ExitCode::from(2)
+            println!("simb_videos_per_s {:.1}", bench_videos_per_sec(secs));
+        }
+        Cmd::Bench(BenchCmd::Model { reps }) => {
+            for (name, steps) in [("simb", 20), ("phyre", 10)] {
+                let t = rpin::bench::model_times(&preset(name)?, steps, reps.max(1), &device)?;
+                println!(
+                    "{name}: backbone_ms {:.2} rollout_step_ms {:.2} rollout_ms {:.2} (T={steps}, batch 1)",
+                    t.backbone_ms, t.step_ms, t.rollout_ms
+                );
             }
-        },
-        Cmd::Model {
-            what: ModelCmd::Info { config },
-        } => {
-            let cfg = match rpin::model::RpinConfig::preset(&config) {
-                Ok(c) => c,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let mut m = match rpin::model::Rpin::new(&cfg, 0, &device) {
-                Ok(m) => m,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
+        }
+        Cmd::Bench(BenchCmd::Train {
+            config,
+            batch,
+            steps,
+        }) => {
+            if batch == 0 || steps == 0 {
+                return Err("--batch and --steps must be positive".into());
+            }
+            let t = rpin::bench::train_times(&preset(&config)?, batch, steps)?;
+            println!(
+                "per step (median): data {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, adam {:.1} ms",
+                t.data_ms, t.forward_ms, t.backward_ms, t.optim_ms
+            );
+            println!("train {config} batch {batch}: samples_per_s {:.2}", t.samples_per_s);
+        }
+        Cmd::Model(ModelCmd::Info { config }) => {
+            let cfg = preset(&config)?;
+            let mut m = Rpin::new(&cfg, 0, &device)?;
             let (p, b) = rpin::model::weights::param_count(&mut m);
             println!("config {}", cfg.name);
             println!("parameters {p}");
             println!("batchnorm_buffer_elements {b}");
-            ExitCode::SUCCESS
+        }
+        Cmd::Parity { dir } => {
+            let r = rpin::parity::run(&dir, &device)?;
+            for l in &r.lines {
+                println!("{l}");
+            }
+            println!("max_abs_diff {:.3e}", r.max_diff);
+            if r.failed {
+                return Ok(ExitCode::from(1));
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn save_png(out: &Path, data: &[u8], w: u32, h: u32) -> Result<(), String> {
+    image::save_buffer_with_format(
+        out,
+        data,
+        w,
+        h,
+        image::ExtendedColorType::Rgb8,
+        image::ImageFormat::Png,
+    )
+    .map_err(|e| io_err(out, e))
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) if !e.use_stderr() => e.exit(),
+        Err(e) => {
+            let msg = e.to_string();
+            let text: Vec<&str> = msg
+                .lines()
+                .map(str::trim)
+                .take_while(|l| !l.is_empty() && !l.starts_with("Usage:"))
+                .collect();
+            eprintln!("rpin: {}", text.join(" "));
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("rpin: error: {e}");
+            ExitCode::from(2)
         }
     }
 }

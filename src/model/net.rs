@@ -235,6 +235,11 @@ impl Rpin {
         })
     }
 
+    /// Waits for queued work (backends may run asynchronously).
+    pub fn sync(&self) {
+        let _ = self.bbox_decoder.bias.to_data();
+    }
+
     pub fn device(&self) -> Device {
         self.bbox_decoder.bias.device()
     }

@@ -38,14 +38,16 @@ pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
     let ymax = ys.iter().cloned().fold(0.0, f64::max).max(ymin * 10.0);
     let mut chart = ChartBuilder::on(&root)
         .margin(15)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
+        .x_label_area_size(10)
+        .y_label_area_size(10)
         .build_cartesian_2d(0f64..xmax, (ymin..ymax).log_scale())
         .map_err(|e| e.to_string())?;
     chart
+        // No fonts are assumed on the machine: the mesh is drawn without text; the README
+        // gives the axes (step; log loss in blue, validation error in red).
         .configure_mesh()
-        .x_desc("step")
-        .y_desc("loss / validation error")
+        .x_labels(0)
+        .y_labels(0)
         .draw()
         .map_err(|e| e.to_string())?;
     chart

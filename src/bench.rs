@@ -1,0 +1,126 @@
+//! Timings for `rpin bench model` and `rpin bench train`.
+
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+
+use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
+use crate::model::loss::loss;
+use crate::model::{Batch, Rpin, RpinConfig};
+use crate::sim::simb::SimbConfig;
+use crate::train::{optim, step_windows, to_device};
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+fn sync(t: Tensor<4>) {
+    let _ = t.into_data();
+}
+
+/// A batch-1 input of the config's shape with boxes spread over the image.
+pub fn dummy_batch(cfg: &RpinConfig, batch: usize, device: &Device) -> Batch {
+    let (n, o) = (cfg.input_size, cfg.max_num_objs);
+    let (h, w) = (cfg.input_height, cfg.input_width);
+    let pixels = batch * n * cfg.image_channels * h * w;
+    let data: Vec<f32> = (0..pixels).map(|i| ((i * 7919) % 255) as f32 / 255.0).collect();
+    let images: Tensor<5> = Tensor::from_data(
+        TensorData::new(data, [batch, n, cfg.image_channels, h, w]),
+        device,
+    );
+    let mut boxes = Vec::new();
+    for _ in 0..batch * n {
+        for k in 0..o {
+            let x = (k as f32 + 0.5) * w as f32 / o as f32;
+            let y = h as f32 / 2.0;
+            boxes.extend([x - 4.0, y - 4.0, x + 4.0, y + 4.0]);
+        }
+    }
+    Batch::new(images, &boxes, &vec![1.0; batch * o], o)
+}
+
+pub struct ModelTimes {
+    pub backbone_ms: f64,
+    pub step_ms: f64,
+    pub rollout_ms: f64,
+}
+
+/// Batch-1 eval timings: encoder (backbone + RoIAlign + roi2state), one rollout step, and the
+/// whole prediction for `steps` steps.
+pub fn model_times(cfg: &RpinConfig, steps: usize, reps: usize, device: &Device) -> Result<ModelTimes, String> {
+    let model = Rpin::new(cfg, 0, device)?;
+    let batch = dummy_batch(cfg, 1, device);
+    let mut enc = Vec::new();
+    let mut full = Vec::new();
+    let mut one = Vec::new();
+    for _ in 0..reps + 1 {
+        let t0 = Instant::now();
+        sync(model.encode(&batch, false, None));
+        enc.push(t0.elapsed().as_secs_f64() * 1e3);
+        let t0 = Instant::now();
+        let out = model.forward(&batch, 1, false, None)?;
+        sync(out.boxes);
+        one.push(t0.elapsed().as_secs_f64() * 1e3);
+        let t0 = Instant::now();
+        let out = model.forward(&batch, steps, false, None)?;
+        sync(out.boxes);
+        full.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let (e, o, f) = (median(enc), median(one), median(full));
+    Ok(ModelTimes {
+        backbone_ms: e,
+        step_ms: (o - e).max(0.0),
+        rollout_ms: f,
+    })
+}
+
+pub struct TrainTimes {
+    pub samples_per_s: f64,
+    pub data_ms: f64,
+    pub forward_ms: f64,
+    pub backward_ms: f64,
+    pub optim_ms: f64,
+}
+
+/// Training-step timings on SimB batches of `batch` samples.
+pub fn train_times(cfg: &RpinConfig, batch: usize, steps: u64) -> Result<TrainTimes, String> {
+    let device = Device::flex().autodiff();
+    let mut model = Rpin::new(cfg, 0, &device)?;
+    let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);
+    let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
+    let set = SimbSet::generate(&sim_cfg, 20, TRAIN_SEED).map_err(|e| e.to_string())?;
+    let (k, t) = (cfg.input_size, cfg.pred_size_train);
+    let windows = set.windows(k, t);
+    let (mut d, mut f, mut b, mut o, mut total) = (vec![], vec![], vec![], vec![], 0.0);
+    for step in 0..steps + 1 {
+        let t0 = Instant::now();
+        let (w, fl) = step_windows(0, step, &windows, batch, true, true);
+        let hb = fill_batch(&set, &w, &fl, k, t, cfg.max_num_objs);
+        let (bt, tg) = to_device(&hb, &device);
+        let t1 = Instant::now();
+        let out = model.forward(&bt, t, true, None)?;
+        let parts = loss(cfg, &out, &tg, step * batch as u64, &device)?;
+        let _ = parts.total.clone().detach().into_data();
+        let t2 = Instant::now();
+        let grads = parts.total.backward();
+        let t3 = Instant::now();
+        adam.step(&mut model, &grads, 1e-4);
+        model.sync();
+        let t4 = Instant::now();
+        if step > 0 {
+            d.push((t1 - t0).as_secs_f64() * 1e3);
+            f.push((t2 - t1).as_secs_f64() * 1e3);
+            b.push((t3 - t2).as_secs_f64() * 1e3);
+            o.push((t4 - t3).as_secs_f64() * 1e3);
+            total += (t4 - t0).as_secs_f64();
+        }
+    }
+    Ok(TrainTimes {
+        samples_per_s: (steps as usize * batch) as f64 / total,
+        data_ms: median(d),
+        forward_ms: median(f),
+        backward_ms: median(b),
+        optim_ms: median(o),
+    })
+}
