@@ -4,11 +4,11 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
+use crate::data::simb::{fill_batch, to_device, SimbSet, TRAIN_SEED};
 use crate::model::loss::loss;
 use crate::model::{Batch, Rpin, RpinConfig};
 use crate::sim::simb::SimbConfig;
-use crate::train::{optim, step_windows, to_device};
+use crate::train::{optim, step_windows};
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -24,7 +24,9 @@ pub fn dummy_batch(cfg: &RpinConfig, batch: usize, device: &Device) -> Batch {
     let (n, o) = (cfg.input_size, cfg.max_num_objs);
     let (h, w) = (cfg.input_height, cfg.input_width);
     let pixels = batch * n * cfg.image_channels * h * w;
-    let data: Vec<f32> = (0..pixels).map(|i| ((i * 7919) % 255) as f32 / 255.0).collect();
+    let data: Vec<f32> = (0..pixels)
+        .map(|i| ((i * 7919) % 255) as f32 / 255.0)
+        .collect();
     let images: Tensor<5> = Tensor::from_data(
         TensorData::new(data, [batch, n, cfg.image_channels, h, w]),
         device,
@@ -48,7 +50,12 @@ pub struct ModelTimes {
 
 /// Batch-1 eval timings: encoder (backbone + RoIAlign + roi2state), one rollout step, and the
 /// whole prediction for `steps` steps.
-pub fn model_times(cfg: &RpinConfig, steps: usize, reps: usize, device: &Device) -> Result<ModelTimes, String> {
+pub fn model_times(
+    cfg: &RpinConfig,
+    steps: usize,
+    reps: usize,
+    device: &Device,
+) -> Result<ModelTimes, String> {
     let model = Rpin::new(cfg, 0, device)?;
     let batch = dummy_batch(cfg, 1, device);
     let mut enc = Vec::new();

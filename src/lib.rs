@@ -6,6 +6,7 @@
 pub mod data;
 pub mod eval;
 pub mod model;
+pub mod plan;
 pub mod render;
 pub mod sim;
 
@@ -15,3 +16,5 @@ pub mod bench;
 pub mod parity;
 #[cfg(feature = "native")]
 pub mod train;
+#[cfg(target_arch = "wasm32")]
+pub mod web;

@@ -13,7 +13,10 @@ use rpin::render::render_simb_video_frame;
 use rpin::sim::simb::{bench_videos_per_sec, write_dataset_json, SimbConfig};
 
 #[derive(Parser)]
-#[command(name = "rpin", about = "Region Proposal Interaction Networks (RPIN) tools")]
+#[command(
+    name = "rpin",
+    about = "Region Proposal Interaction Networks (RPIN) tools"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -35,6 +38,33 @@ enum Cmd {
     Model(ModelCmd),
     /// Check the port against an official parity fixture folder.
     Parity { dir: PathBuf },
+    /// Plan with the model (SimB: Target State and Hitting).
+    Plan {
+        #[arg(long, default_value = "simb")]
+        config: String,
+        #[arg(long)]
+        weights: PathBuf,
+        #[arg(long, default_value_t = 20)]
+        tasks: usize,
+        #[arg(long, default_value_t = 4000)]
+        seed: u64,
+    },
+    /// The paper's prediction tables for trained weights.
+    Eval {
+        /// simb (Table 1 on SimB, Table 3 on SimB-5).
+        #[arg(long, default_value = "simb")]
+        config: String,
+        #[arg(long)]
+        weights: PathBuf,
+        /// Test videos (the paper protocol uses 1,000).
+        #[arg(long, default_value_t = 1000)]
+        videos: usize,
+        /// Windows per test video.
+        #[arg(long, default_value_t = 1)]
+        per_video: usize,
+        #[arg(long, default_value_t = 50)]
+        batch: usize,
+    },
 }
 
 #[derive(Args)]
@@ -119,6 +149,13 @@ enum ModelCmd {
         #[arg(long, default_value = "simb")]
         config: String,
     },
+    /// Turn a training checkpoint into a weights file (config stored inside).
+    Export {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> String {
@@ -141,7 +178,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             let cfg = table.config();
             cfg.validate().map_err(|e| e.to_string())?;
             let file = File::create(&out).map_err(|e| io_err(&out, e))?;
-            write_dataset_json(BufWriter::new(file), &cfg, videos, seed).map_err(|e| e.to_string())?;
+            write_dataset_json(BufWriter::new(file), &cfg, videos, seed)
+                .map_err(|e| e.to_string())?;
         }
         Cmd::Render(RenderCmd::Simb {
             seed,
@@ -182,7 +220,10 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 "per step (median): data {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, adam {:.1} ms",
                 t.data_ms, t.forward_ms, t.backward_ms, t.optim_ms
             );
-            println!("train {config} batch {batch}: samples_per_s {:.2}", t.samples_per_s);
+            println!(
+                "train {config} batch {batch}: samples_per_s {:.2}",
+                t.samples_per_s
+            );
         }
         Cmd::Model(ModelCmd::Info { config }) => {
             let cfg = preset(&config)?;
@@ -191,6 +232,45 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             println!("config {}", cfg.name);
             println!("parameters {p}");
             println!("batchnorm_buffer_elements {b}");
+        }
+        Cmd::Eval {
+            config,
+            weights,
+            videos,
+            per_video,
+            batch,
+        } => {
+            if videos == 0 || per_video == 0 || batch == 0 {
+                return Err("--videos, --per-video and --batch must be positive".into());
+            }
+            print!(
+                "{}",
+                eval_simb(&config, &weights, videos, per_video, batch, &device)?
+            );
+        }
+        Cmd::Model(ModelCmd::Export { checkpoint, out }) => {
+            let info = rpin::train::checkpoint::export_weights(&checkpoint, &out)?;
+            println!("{info}");
+        }
+        Cmd::Plan {
+            config,
+            weights,
+            tasks,
+            seed,
+        } => {
+            if !config.starts_with("simb") {
+                return Err(format!(
+                    "plan --config {config}: only SimB planning is available in this build"
+                ));
+            }
+            if tasks == 0 {
+                return Err("--tasks must be positive".into());
+            }
+            let model = load_weights(&weights, &preset(&config)?, &device)?;
+            print!(
+                "{}",
+                rpin::plan::plan_simb(&model, tasks, seed, &device)?.table()
+            );
         }
         Cmd::Parity { dir } => {
             let r = rpin::parity::run(&dir, &device)?;
@@ -204,6 +284,60 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn load_weights(path: &Path, expect: &RpinConfig, device: &Device) -> Result<Rpin, String> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    rpin::model::weights::load_bytes(&bytes, Some(expect), device).map_err(|e| io_err(path, e))
+}
+
+fn eval_simb(
+    config: &str,
+    weights: &Path,
+    videos: usize,
+    per_video: usize,
+    batch: usize,
+    device: &Device,
+) -> Result<String, String> {
+    use rpin::data::simb::{SimbSet, TEST5_SEED, TEST_SEED};
+    use rpin::eval::simb::{baselines, model_row, table, table_avg, test_windows};
+    if !config.starts_with("simb") {
+        return Err(format!(
+            "eval --config {config}: only SimB tables are available in this build"
+        ));
+    }
+    let model = load_weights(weights, &preset(config)?, device)?;
+    let k = model.cfg.input_size;
+    let t = model.cfg.pred_size_train;
+    let mut out = String::new();
+    for (balls, seed) in [(3usize, TEST_SEED), (5, TEST5_SEED)] {
+        let set = SimbSet::generate(&SimbConfig::with_balls(balls), videos, seed)
+            .map_err(|e| e.to_string())?;
+        let windows = test_windows(&set, k, 2 * t, per_video);
+        let mut rows = vec![model_row(
+            &model,
+            &set,
+            &windows,
+            2 * t,
+            batch,
+            device,
+            |d| eprint!("\rSimB-{balls}: {d}/{} windows", windows.len()),
+        )?];
+        eprintln!();
+        rows.extend(baselines(&set, &windows, k, 2 * t));
+        let caption = format!(
+            "SimB{}: error x1000 of normalised box centres, {} test windows ({videos} videos, seed {seed}), k={k}, T={t}",
+            if balls == 3 { String::new() } else { format!("-{balls}") },
+            windows.len()
+        );
+        out += &if balls == 3 {
+            table(&rows, t, &caption)
+        } else {
+            table_avg(&rows, t, &caption)
+        };
+        out += "\n";
+    }
+    Ok(out)
 }
 
 fn save_png(out: &Path, data: &[u8], w: u32, h: u32) -> Result<(), String> {

@@ -1,25 +1,23 @@
 //! Evaluation as the paper reports it.
 
+pub mod simb;
+
 use burn::tensor::Tensor;
 
 /// Per sample and step, the official evaluator's position error: the valid-object mean of the
 /// squared error, summed over x and y, of normalised box centres. `[B][T]`.
 pub fn position_errors(pred: &Tensor<4>, gt: &Tensor<4>, valid: &[f32]) -> Vec<Vec<f64>> {
     let [b, t, o, _] = pred.dims();
-    let p = pred
-        .to_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .unwrap_or_default();
-    let g = gt
-        .to_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .unwrap_or_default();
-    centre_errors(&p, &g, valid, b, t, o)
+    let host = |x: &Tensor<4>| {
+        x.to_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap_or_default()
+    };
+    centre_errors(&host(pred), &host(gt), valid, b, t, o)
 }
 
-/// Host version of [`position_errors`]: `pred`, `gt` are `[B, T, O, 4]`, `valid` `[B, O]`.
+/// Host version of [`position_errors`]: `p`, `g` are `[B, T, O, 4]`, `valid` `[B, O]`.
 pub fn centre_errors(
     p: &[f32],
     g: &[f32],

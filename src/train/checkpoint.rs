@@ -89,3 +89,41 @@ pub fn load(
         settings,
     })
 }
+
+/// Writes the weights of a training checkpoint as an rpin weights file, with the training
+/// budget in its metadata.
+pub fn export_weights(checkpoint: &Path, out: &Path) -> Result<String, String> {
+    let bytes = std::fs::read(checkpoint).map_err(|e| format!("{}: {e}", checkpoint.display()))?;
+    let (_, meta) =
+        read_safetensors(&bytes).map_err(|e| format!("{}: {e}", checkpoint.display()))?;
+    let settings: RunSettings = serde_json::from_str(
+        meta.get("settings").map(String::as_str).unwrap_or(""),
+    )
+    .map_err(|e| {
+        format!(
+            "{}: not an rpin training checkpoint ({e})",
+            checkpoint.display()
+        )
+    })?;
+    let inner = Device::flex();
+    let mut model = Rpin::new(&settings.model, 0, &inner)?;
+    let mut adam = Adam::new(0.0);
+    let c = load(checkpoint, &mut model, &mut adam, &inner)?;
+    let mut m = BTreeMap::new();
+    m.insert("steps".into(), c.step.to_string());
+    m.insert(
+        "samples".into(),
+        (c.step * settings.batch as u64).to_string(),
+    );
+    m.insert("batch".into(), settings.batch.to_string());
+    m.insert("train_secs".into(), format!("{:.0}", c.elapsed_secs));
+    let bytes = crate::model::weights::save_bytes(&mut model, m)?;
+    write_atomic(out, &bytes)?;
+    Ok(format!(
+        "wrote {} ({} steps, {} samples, {:.0} s of training)",
+        out.display(),
+        c.step,
+        c.step * settings.batch as u64,
+        c.elapsed_secs
+    ))
+}

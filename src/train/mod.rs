@@ -11,14 +11,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::Instant;
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::simb::{fill_batch, HostBatch, SimbSet, TRAIN_SEED};
-use crate::model::loss::{loss, Targets};
-use crate::model::{Batch, Rpin, RpinConfig};
+use crate::data::simb::{fill_batch, to_device, HostBatch, SimbSet, TRAIN_SEED};
+use crate::model::loss::loss;
+use crate::model::{Rpin, RpinConfig};
 use crate::sim::simb::SimbConfig;
 
 /// Every setting of a run; stored in its checkpoints so `--resume` continues the same run.
@@ -45,28 +45,6 @@ pub struct Progress {
     pub step: u64,
     pub loss: f32,
     pub samples_per_s: f64,
-}
-
-/// Host batch to model batch and targets on `device`.
-pub fn to_device(b: &HostBatch, device: &Device) -> (Batch, Targets) {
-    let images: Tensor<5> = Tensor::from_data(
-        TensorData::new(b.images.clone(), [b.batch, b.k, 3, b.height, b.width]),
-        device,
-    );
-    let batch = Batch::new(images, &b.boxes, &b.valid, b.objects);
-    let targets = Targets {
-        boxes: Tensor::from_data(
-            TensorData::new(b.targets.clone(), [b.batch, b.t, b.objects, 4]),
-            device,
-        ),
-        masks: None,
-        valid: Tensor::from_data(
-            TensorData::new(b.valid.clone(), [b.batch, b.objects]),
-            device,
-        ),
-        seq_label: None,
-    };
-    (batch, targets)
 }
 
 /// The windows and flips of step `step`: a pure function of the seed and the step, so a

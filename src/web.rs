@@ -1,0 +1,490 @@
+//! The page's wasm surface: thin wrappers over [`crate::sim`], [`crate::render`] and
+//! [`crate::model`]. Every failure comes back to JavaScript as an `Error` with a message; inputs
+//! are checked here so that nothing below can panic on them.
+//!
+//! Flat layouts (all `f32`, pixels of the 64x64 table, `[x, y]` per ball):
+//! * a state is `[x0, y0, x1, y1, ...]` (one pair per ball);
+//! * a video is `frames` states back to back;
+//! * a SimB prediction is `steps` states back to back (box centres).
+
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::rc::Rc;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use js_sys::{Float32Array, Promise, Uint8ClampedArray};
+use wasm_bindgen::prelude::*;
+
+use crate::data::simb::norm_centre_to_px;
+use crate::model::{weights, Batch, Rpin, RpinConfig};
+use crate::render::{ball_colour, render_simb, render_simb_f32, simb_boxes};
+use crate::sim::simb::{self, SimbConfig, SimbVideo};
+
+/// Fewest and most balls the page's SimB table takes.
+pub const MIN_BALLS: usize = 2;
+pub const MAX_BALLS: usize = 8;
+/// Most frames one call simulates, and most steps one prediction rolls out.
+pub const MAX_FRAMES: usize = 1000;
+pub const MAX_STEPS: usize = 200;
+
+fn err(msg: impl std::fmt::Display) -> JsValue {
+    js_sys::Error::new(&msg.to_string()).into()
+}
+
+thread_local! {
+    static PANIC_LISTENER: RefCell<Option<js_sys::Function>> = const { RefCell::new(None) };
+}
+
+/// Runs when the module is instantiated: panics go to the console and to the listener.
+#[wasm_bindgen(start)]
+pub fn start() {
+    std::panic::set_hook(Box::new(|info| {
+        console_error_panic_hook::hook(info);
+        let msg = info.to_string();
+        PANIC_LISTENER.with(|l| {
+            if let Some(f) = l.borrow().as_ref() {
+                let _ = f.call1(&JsValue::NULL, &JsValue::from_str(&msg));
+            }
+        });
+    }));
+}
+
+/// Registers `f(message)`, called on any panic (the module is unusable afterwards).
+#[wasm_bindgen(js_name = setPanicListener)]
+pub fn set_panic_listener(f: js_sys::Function) {
+    PANIC_LISTENER.with(|l| *l.borrow_mut() = Some(f));
+}
+
+/// Crate version.
+#[wasm_bindgen]
+pub fn version() -> String {
+    env!("CARGO_PKG_VERSION").into()
+}
+
+/// Whether this build uses wasm SIMD128.
+#[wasm_bindgen(js_name = simdEnabled)]
+pub fn simd_enabled() -> bool {
+    cfg!(target_feature = "simd128")
+}
+
+/// Whether this build carries the WebGPU backend.
+#[wasm_bindgen(js_name = hasWebgpu)]
+pub fn has_webgpu() -> bool {
+    cfg!(feature = "webgpu")
+}
+
+fn simb_cfg(balls: usize, frames: usize) -> Result<SimbConfig, JsValue> {
+    if !(MIN_BALLS..=MAX_BALLS).contains(&balls) {
+        return Err(err(format!(
+            "the table takes {MIN_BALLS} to {MAX_BALLS} balls, {balls} asked for"
+        )));
+    }
+    if frames == 0 || frames > MAX_FRAMES {
+        return Err(err(format!(
+            "frames must be in 1..={MAX_FRAMES}, got {frames}"
+        )));
+    }
+    let mut cfg = SimbConfig::with_balls(balls);
+    cfg.frames = frames;
+    Ok(cfg)
+}
+
+fn pairs(flat: &[f32], balls: usize, what: &str) -> Result<Vec<[f32; 2]>, JsValue> {
+    if flat.len() != 2 * balls {
+        return Err(err(format!(
+            "{what}: {} numbers for {balls} balls, expected {}",
+            flat.len(),
+            2 * balls
+        )));
+    }
+    if let Some(v) = flat.iter().find(|v| !v.is_finite()) {
+        return Err(err(format!("{what}: {v} is not a finite number")));
+    }
+    Ok(flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+}
+
+fn flatten(video: &SimbVideo) -> Vec<f32> {
+    video
+        .positions
+        .iter()
+        .flatten()
+        .flatten()
+        .copied()
+        .collect()
+}
+
+/// A random SimB table as the paper draws it, as JSON:
+/// `{"balls", "seed", "width", "height", "radius": [..], "positions": [[x, y], ..],
+///   "cue": k, "velocity": [vx, vy], "colours": [[r, g, b], ..], "max_speed"}`.
+/// `velocity` is the paper's random strike of ball `cue`.
+#[wasm_bindgen(js_name = simbScene)]
+pub fn simb_scene(balls: usize, seed: u32) -> Result<String, JsValue> {
+    let cfg = simb_cfg(balls, 1)?;
+    let (pos, vel) = simb::initial_state(&cfg, seed as u64).map_err(err)?;
+    let cue = vel
+        .iter()
+        .position(|v| v[0] != 0.0 || v[1] != 0.0)
+        .unwrap_or(0);
+    let colours: Vec<[f32; 3]> = (0..balls).map(ball_colour).collect();
+    Ok(serde_json::json!({
+        "balls": balls,
+        "seed": seed,
+        "width": cfg.width,
+        "height": cfg.height,
+        "radius": cfg.radius,
+        "positions": pos,
+        "cue": cue,
+        "velocity": vel[cue],
+        "colours": colours,
+        "speeds": cfg.speeds,
+        "max_speed": cfg.max_speed(),
+    })
+    .to_string())
+}
+
+/// Simulates `frames` frames (frame 0 = the start) from flat positions and velocities; returns
+/// the flat video.
+#[wasm_bindgen(js_name = simbSimulate)]
+pub fn simb_simulate(
+    positions: &[f32],
+    velocities: &[f32],
+    frames: usize,
+) -> Result<Float32Array, JsValue> {
+    let balls = positions.len() / 2;
+    let cfg = simb_cfg(balls, frames)?;
+    let p = pairs(positions, balls, "positions")?;
+    let v = pairs(velocities, balls, "velocities")?;
+    let video = simb::simulate(&cfg, &p, &v).map_err(err)?;
+    Ok(Float32Array::from(flatten(&video).as_slice()))
+}
+
+/// The model's view of one state: the 64x64 frame as RGBA bytes (for an `ImageData`).
+#[wasm_bindgen(js_name = simbFrameRgba)]
+pub fn simb_frame_rgba(positions: &[f32]) -> Result<Uint8ClampedArray, JsValue> {
+    let balls = positions.len() / 2;
+    let cfg = simb_cfg(balls, 1)?;
+    let p = pairs(positions, balls, "positions")?;
+    let rgb = render_simb(&cfg, &p);
+    let mut rgba = Vec::with_capacity(rgb.len() / 3 * 4);
+    for px in rgb.chunks_exact(3) {
+        rgba.extend_from_slice(&[px[0], px[1], px[2], 255]);
+    }
+    Ok(Uint8ClampedArray::from(rgba.as_slice()))
+}
+
+/// FNV-1a hash (hex) of the video generated from `seed` with `balls` balls and the paper's
+/// 100 frames: equal on every platform.
+#[wasm_bindgen(js_name = simbTrajectoryHash)]
+pub fn simb_trajectory_hash(balls: usize, seed: u32) -> Result<String, JsValue> {
+    let cfg = simb_cfg(balls, 100)?;
+    let video = simb::generate(&cfg, seed as u64).map_err(err)?;
+    Ok(format!("{:016x}", simb::trajectory_hash(&video)))
+}
+
+/// Widens float16/bfloat16 tensors of a safetensors file to float32 (the loader reads f32).
+fn widen_half(bytes: &[u8]) -> Result<Option<Vec<u8>>, String> {
+    use safetensors::{Dtype, SafeTensors};
+    let Ok(st) = SafeTensors::deserialize(bytes) else {
+        return Ok(None); // let the loader name the problem
+    };
+    if !st
+        .tensors()
+        .iter()
+        .any(|(_, v)| matches!(v.dtype(), Dtype::F16 | Dtype::BF16))
+    {
+        return Ok(None);
+    }
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
+    let mut out = Vec::new();
+    for (name, v) in st.tensors() {
+        let raw = v.data();
+        let data: Vec<f32> = match v.dtype() {
+            Dtype::F16 => raw
+                .chunks_exact(2)
+                .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                .collect(),
+            Dtype::BF16 => raw
+                .chunks_exact(2)
+                .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
+                .collect(),
+            Dtype::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            _ => continue,
+        };
+        out.push((
+            name,
+            weights::HostTensor {
+                shape: v.shape().to_vec(),
+                data,
+            },
+        ));
+    }
+    let meta: BTreeMap<String, String> = meta
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
+    weights::write_safetensors(&out, meta).map(Some)
+}
+
+/// IEEE half to single precision, exactly.
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let man = (h & 0x3ff) as u32;
+    let bits = match (exp, man) {
+        (0, 0) => sign,
+        (0, m) => {
+            // Subnormal: normalise.
+            let shift = m.leading_zeros() - 21; // bring the top bit to position 10
+            let m = (m << shift) & 0x3ff;
+            sign | ((127 - 15 + 1 - shift) << 23) | (m << 13)
+        }
+        (0x1f, 0) => sign | 0x7f80_0000,
+        (0x1f, m) => sign | 0x7fc0_0000 | (m << 13),
+        (e, m) => sign | ((e + 127 - 15) << 23) | (m << 13),
+    };
+    f32::from_bits(bits)
+}
+
+fn preset(name: &str) -> Result<RpinConfig, JsValue> {
+    RpinConfig::preset(name).map_err(err)
+}
+
+struct Inner {
+    model: Rpin,
+    backend: &'static str,
+}
+
+/// A loaded RPIN model on one backend.
+#[wasm_bindgen]
+pub struct Model {
+    inner: Rc<Inner>,
+}
+
+fn load(bytes: &[u8], preset_name: &str, device: &Device) -> Result<Rpin, JsValue> {
+    let want = if preset_name.is_empty() {
+        None
+    } else {
+        Some(preset(preset_name)?)
+    };
+    if bytes.is_empty() {
+        return Err(err("the weights file is empty"));
+    }
+    let widened = widen_half(bytes).map_err(err)?;
+    let bytes = widened.as_deref().unwrap_or(bytes);
+    weights::load_bytes(bytes, want.as_ref(), device).map_err(err)
+}
+
+thread_local! {
+    #[cfg(feature = "webgpu")]
+    static WEBGPU: RefCell<Option<Device>> = const { RefCell::new(None) };
+}
+
+#[cfg(feature = "webgpu")]
+async fn webgpu_device() -> Result<Device, JsValue> {
+    if let Some(d) = WEBGPU.with(|w| w.borrow().clone()) {
+        return Ok(d);
+    }
+    let device = Device::wgpu_options()
+        .init_async()
+        .await
+        .map_err(|e| err(format!("WebGPU: {e}")))?;
+    WEBGPU.with(|w| *w.borrow_mut() = Some(device.clone()));
+    Ok(device)
+}
+
+#[wasm_bindgen]
+impl Model {
+    /// Loads an rpin weights file (`preset`, e.g. "simb", must match the stored config; empty
+    /// accepts any) onto the CPU backend.
+    #[wasm_bindgen(js_name = loadCpu)]
+    pub fn load_cpu(bytes: &[u8], preset: &str) -> Result<Model, JsValue> {
+        let model = load(bytes, preset, &Device::flex())?;
+        Ok(Model {
+            inner: Rc::new(Inner {
+                model,
+                backend: "cpu",
+            }),
+        })
+    }
+
+    /// Loads the weights onto the WebGPU backend (the adapter is requested on first use).
+    #[wasm_bindgen(js_name = loadWebgpu)]
+    pub async fn load_webgpu(bytes: Vec<u8>, preset: String) -> Result<Model, JsValue> {
+        #[cfg(feature = "webgpu")]
+        {
+            let device = webgpu_device().await?;
+            let model = load(&bytes, &preset, &device)?;
+            Ok(Model {
+                inner: Rc::new(Inner {
+                    model,
+                    backend: "webgpu",
+                }),
+            })
+        }
+        #[cfg(not(feature = "webgpu"))]
+        {
+            let _ = (bytes, preset);
+            Err(err("this build has no WebGPU backend"))
+        }
+    }
+
+    /// "cpu" or "webgpu".
+    #[wasm_bindgen(getter)]
+    pub fn backend(&self) -> String {
+        self.inner.backend.into()
+    }
+
+    /// The model config as JSON.
+    #[wasm_bindgen(js_name = configJson)]
+    pub fn config_json(&self) -> String {
+        serde_json::to_string(&self.inner.model.cfg).unwrap_or_default()
+    }
+
+    /// History frames the model reads (k).
+    #[wasm_bindgen(getter, js_name = historyFrames)]
+    pub fn history_frames(&self) -> usize {
+        self.inner.model.cfg.input_size
+    }
+
+    /// Predicts a SimB rollout. `history` holds k flat states (k = `historyFrames`, each of
+    /// `balls` balls); resolves to `steps` flat states of predicted box centres (pixels).
+    #[wasm_bindgen(js_name = predictSimb)]
+    pub fn predict_simb(&self, history: &[f32], balls: usize, steps: usize) -> Promise {
+        let inner = self.inner.clone();
+        let prepared = simb_outputs(&inner.model, history, balls, steps);
+        wasm_bindgen_futures::future_to_promise(async move {
+            let (boxes, w, h) = prepared?;
+            let data = boxes
+                .into_data_async()
+                .await
+                .map_err(|e| err(format!("reading the prediction failed: {e:?}")))?;
+            let v = data
+                .convert::<f32>()
+                .into_vec::<f32>()
+                .map_err(|e| err(format!("prediction has an unexpected type: {e:?}")))?;
+            let mut out = Vec::with_capacity(v.len() / 2);
+            for b in v.chunks_exact(4) {
+                out.extend(norm_centre_to_px([b[0], b[1], b[2], b[3]], w, h));
+            }
+            if let Some(bad) = out.iter().find(|x| !x.is_finite()) {
+                return Err(err(format!("the model produced {bad}")));
+            }
+            drop(inner);
+            Ok(Float32Array::from(out.as_slice()).into())
+        })
+    }
+}
+
+/// Checks the inputs and queues the forward pass: `([1, T, O, 4] boxes, width, height)`.
+fn simb_outputs(
+    model: &Rpin,
+    history: &[f32],
+    balls: usize,
+    steps: usize,
+) -> Result<(Tensor<4>, f32, f32), JsValue> {
+    let mcfg = &model.cfg;
+    let k = mcfg.input_size;
+    let sim = simb_cfg(balls, 1)?;
+    let (w, h) = (sim.width as usize, sim.height as usize);
+    if mcfg.image_channels != 3 || mcfg.input_width != w || mcfg.input_height != h {
+        return Err(err(format!(
+            "the model takes {}x{}x{} images, not a SimB table ({w}x{h}x3)",
+            mcfg.input_width, mcfg.input_height, mcfg.image_channels
+        )));
+    }
+    if steps == 0 || steps > MAX_STEPS {
+        return Err(err(format!(
+            "steps must be in 1..={MAX_STEPS}, got {steps}"
+        )));
+    }
+    if history.len() != k * balls * 2 {
+        return Err(err(format!(
+            "history has {} numbers, expected {k} frames x {balls} balls x 2 = {}",
+            history.len(),
+            k * balls * 2
+        )));
+    }
+    let mut images = Vec::with_capacity(k * 3 * w * h);
+    let mut boxes = Vec::with_capacity(k * balls * 4);
+    for t in 0..k {
+        let p = pairs(
+            &history[t * balls * 2..(t + 1) * balls * 2],
+            balls,
+            &format!("history frame {t}"),
+        )?;
+        if let Some(q) = p
+            .iter()
+            .find(|q| q[0] < -8.0 || q[1] < -8.0 || q[0] > w as f32 + 8.0 || q[1] > h as f32 + 8.0)
+        {
+            return Err(err(format!(
+                "history frame {t}: ball at {q:?} is off the table"
+            )));
+        }
+        images.extend(render_simb_f32(&sim, &p));
+        boxes.extend(simb_boxes(&sim, &p).into_iter().flatten());
+    }
+    let device = model.device();
+    let images = Tensor::<5>::from_data(TensorData::new(images, [1, k, 3, h, w]), &device);
+    let valid = vec![1.0f32; balls];
+    let batch = Batch::new(images, &boxes, &valid, balls);
+    let out = model.forward(&batch, steps, false, None).map_err(err)?;
+    Ok((out.boxes, w as f32, h as f32))
+}
+
+/// Runs an official parity batch (`images` `[B, N, C, H, W]`, `rois` `[B, N, O, 5]`, `g_idx`
+/// `[B, O(O-1), 3]`) and resolves to the flat `[B, T, O, 4]` boxes. For tests.
+#[wasm_bindgen(js_name = forwardOfficial)]
+pub fn forward_official(
+    model: &Model,
+    images: &[f32],
+    image_shape: &[usize],
+    rois: &[f32],
+    g_idx: &[i32],
+    steps: usize,
+) -> Promise {
+    let inner = model.inner.clone();
+    let prepared = (|| -> Result<Tensor<4>, JsValue> {
+        let s: [usize; 5] = image_shape
+            .try_into()
+            .map_err(|_| err("image_shape must have 5 entries"))?;
+        if s.iter().product::<usize>() != images.len() {
+            return Err(err("images do not match image_shape"));
+        }
+        if steps == 0 || steps > MAX_STEPS {
+            return Err(err(format!("steps must be in 1..={MAX_STEPS}")));
+        }
+        let objects = if s[0] * s[1] == 0 {
+            0
+        } else {
+            rois.len() / (5 * s[0] * s[1])
+        };
+        if objects < 2 {
+            return Err(err("need at least 2 objects"));
+        }
+        let t = Tensor::<5>::from_data(TensorData::new(images.to_vec(), s), &inner.model.device());
+        let g: Vec<i64> = g_idx.iter().map(|&x| x as i64).collect();
+        let batch = Batch::from_official(t, rois, &g, objects).map_err(err)?;
+        Ok(inner
+            .model
+            .forward(&batch, steps, false, None)
+            .map_err(err)?
+            .boxes)
+    })();
+    wasm_bindgen_futures::future_to_promise(async move {
+        let boxes = prepared?;
+        let data = boxes
+            .into_data_async()
+            .await
+            .map_err(|e| err(format!("{e:?}")))?;
+        let v = data
+            .convert::<f32>()
+            .into_vec::<f32>()
+            .map_err(|e| err(format!("{e:?}")))?;
+        Ok(Float32Array::from(v.as_slice()).into())
+    })
+}

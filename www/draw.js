@@ -1,0 +1,233 @@
+// Canvas drawing for the SimB table: balls, true and predicted paths, the aim, the error chart.
+
+/** Display colours (colour-blind safe, after Okabe and Ito), in the order of the model's balls. */
+export const SAFE = ["#e8743b", "#19b394", "#4c9be8", "#f0e442", "#d17fb5", "#9ad2f5", "#ffffff", "#b0b0b0"];
+/** Dash patterns for predicted paths, in ball radii, so balls differ by more than colour. */
+const PRED_DASH = [[1.6, 1.0], [0.5, 0.7], [2.4, 0.8, 0.5, 0.8], [1.0, 1.0, 0.2, 1.0], [3.0, 1.2], [0.8, 0.5, 0.8, 1.6]];
+
+export function ballCss(scene, k, modelColours) {
+  if (modelColours) {
+    const c = scene.colours[k] || [1, 1, 1];
+    return `rgb(${Math.round(c[0] * 255)},${Math.round(c[1] * 255)},${Math.round(c[2] * 255)})`;
+  }
+  return SAFE[k % SAFE.length];
+}
+
+function luminance(css) {
+  const m = /^#(..)(..)(..)$/.exec(css) || [];
+  let r, g, b;
+  if (m.length) [r, g, b] = [1, 2, 3].map((i) => parseInt(m[i], 16) / 255);
+  else [r, g, b] = (css.match(/\d+/g) || [255, 255, 255]).map((x) => x / 255);
+  return 0.2126 * r + 0.7152 * g + 0.0722 * b;
+}
+
+/** Sets up a canvas for its CSS size at the device pixel ratio; returns CSS width, height. */
+export function fit(canvas) {
+  const r = canvas.getBoundingClientRect();
+  const dpr = Math.min(window.devicePixelRatio || 1, 3);
+  const w = Math.max(1, Math.round(r.width * dpr));
+  const h = Math.max(1, Math.round(r.height * dpr));
+  if (canvas.width !== w || canvas.height !== h) {
+    canvas.width = w;
+    canvas.height = h;
+  }
+  const ctx = canvas.getContext("2d");
+  ctx.setTransform(w / Math.max(r.width, 1), 0, 0, h / Math.max(r.height, 1), 0, 0);
+  return { ctx, w: r.width, h: r.height };
+}
+
+/** Table background with a faint grid (one line per 8 model pixels). */
+export function table(ctx, size) {
+  ctx.fillStyle = "#07090d";
+  ctx.fillRect(0, 0, size, size);
+  ctx.strokeStyle = "rgba(255,255,255,0.045)";
+  ctx.lineWidth = 1;
+  ctx.beginPath();
+  for (let i = 1; i < 8; i++) {
+    const p = Math.round((i * size) / 8) + 0.5;
+    ctx.moveTo(p, 0);
+    ctx.lineTo(p, size);
+    ctx.moveTo(0, p);
+    ctx.lineTo(size, p);
+  }
+  ctx.stroke();
+}
+
+/** Polyline through frames [from, to] of a flat video (`balls` balls per frame). */
+function pathOf(ctx, flat, balls, k, from, to, s) {
+  ctx.beginPath();
+  for (let f = from; f <= to; f++) {
+    const x = flat[(f * balls + k) * 2] * s;
+    const y = flat[(f * balls + k) * 2 + 1] * s;
+    if (f === from) ctx.moveTo(x, y);
+    else ctx.lineTo(x, y);
+  }
+}
+
+export function truthPath(ctx, video, balls, k, to, s, colour) {
+  if (to < 1) return;
+  ctx.save();
+  ctx.lineJoin = ctx.lineCap = "round";
+  ctx.strokeStyle = "rgba(0,0,0,0.7)";
+  ctx.lineWidth = s * 0.9;
+  pathOf(ctx, video, balls, k, 0, to, s);
+  ctx.stroke();
+  ctx.strokeStyle = colour;
+  ctx.lineWidth = s * 0.5;
+  ctx.stroke();
+  ctx.restore();
+}
+
+/** Predicted path: from the last input frame `start` (a truth state) through the prediction. */
+export function predPath(ctx, start, pred, balls, k, upto, s, colour) {
+  if (upto < 0) return;
+  ctx.save();
+  ctx.lineJoin = ctx.lineCap = "butt";
+  const dash = PRED_DASH[k % PRED_DASH.length].map((d) => d * 2 * s);
+  ctx.beginPath();
+  ctx.moveTo(start[2 * k] * s, start[2 * k + 1] * s);
+  for (let j = 0; j <= upto; j++) ctx.lineTo(pred[(j * balls + k) * 2] * s, pred[(j * balls + k) * 2 + 1] * s);
+  ctx.setLineDash(dash);
+  ctx.strokeStyle = "rgba(0,0,0,0.75)";
+  ctx.lineWidth = s * 0.75;
+  ctx.stroke();
+  ctx.strokeStyle = colour;
+  ctx.lineWidth = s * 0.38;
+  ctx.stroke();
+  ctx.restore();
+}
+
+export function ball(ctx, x, y, r, s, colour, label, { cue = false, alpha = 1 } = {}) {
+  ctx.save();
+  ctx.globalAlpha = alpha;
+  ctx.shadowColor = colour;
+  ctx.shadowBlur = r * s * 0.9;
+  ctx.fillStyle = colour;
+  ctx.beginPath();
+  ctx.arc(x * s, y * s, r * s, 0, Math.PI * 2);
+  ctx.fill();
+  ctx.shadowBlur = 0;
+  ctx.fillStyle = luminance(colour) > 0.45 ? "#111" : "#fff";
+  ctx.font = `600 ${Math.max(9, r * s * 1.05)}px system-ui, sans-serif`;
+  ctx.textAlign = "center";
+  ctx.textBaseline = "middle";
+  ctx.fillText(label, x * s, y * s + 0.5);
+  if (cue) {
+    ctx.strokeStyle = "#fff";
+    ctx.lineWidth = Math.max(1.5, s * 0.25);
+    ctx.setLineDash([s * 0.7, s * 0.5]);
+    ctx.beginPath();
+    ctx.arc(x * s, y * s, r * s + s * 0.9, 0, Math.PI * 2);
+    ctx.stroke();
+  }
+  ctx.restore();
+}
+
+/** Predicted position: a dashed ring with the ball's number. */
+export function ghost(ctx, x, y, r, s, colour, label) {
+  ctx.save();
+  ctx.strokeStyle = colour;
+  ctx.lineWidth = Math.max(1.5, s * 0.3);
+  ctx.setLineDash([s * 0.6, s * 0.4]);
+  ctx.beginPath();
+  ctx.arc(x * s, y * s, r * s, 0, Math.PI * 2);
+  ctx.stroke();
+  ctx.setLineDash([]);
+  ctx.fillStyle = colour;
+  ctx.font = `600 ${Math.max(8, r * s * 0.8)}px system-ui, sans-serif`;
+  ctx.textAlign = "center";
+  ctx.textBaseline = "middle";
+  ctx.fillText(label, x * s, y * s + 0.5);
+  ctx.restore();
+}
+
+/** The cue: pull-back line from the ball to the pointer, and the strike arrow. */
+export function aim(ctx, cue, v, maxSpeed, pull, s, dragging) {
+  const speed = Math.hypot(v[0], v[1]);
+  ctx.save();
+  ctx.lineCap = "round";
+  if (pull && dragging) {
+    ctx.strokeStyle = "rgba(255,255,255,0.55)";
+    ctx.lineWidth = Math.max(1, s * 0.18);
+    ctx.setLineDash([s * 0.5, s * 0.5]);
+    ctx.beginPath();
+    ctx.moveTo(cue[0] * s, cue[1] * s);
+    ctx.lineTo(pull[0] * s, pull[1] * s);
+    ctx.stroke();
+    ctx.setLineDash([]);
+    ctx.fillStyle = "rgba(255,255,255,0.8)";
+    ctx.beginPath();
+    ctx.arc(pull[0] * s, pull[1] * s, s * 0.6, 0, Math.PI * 2);
+    ctx.fill();
+  }
+  if (speed > 1e-3) {
+    const len = 3 + speed * 2.2; // table pixels
+    const ux = v[0] / speed;
+    const uy = v[1] / speed;
+    const x0 = cue[0] + ux * 3;
+    const y0 = cue[1] + uy * 3;
+    const x1 = cue[0] + ux * (3 + len);
+    const y1 = cue[1] + uy * (3 + len);
+    const t = Math.min(1, speed / maxSpeed);
+    ctx.strokeStyle = `hsl(${50 - 50 * t}, 95%, 62%)`;
+    ctx.fillStyle = ctx.strokeStyle;
+    ctx.lineWidth = s * 0.45;
+    ctx.beginPath();
+    ctx.moveTo(x0 * s, y0 * s);
+    ctx.lineTo(x1 * s, y1 * s);
+    ctx.stroke();
+    const hx = -uy;
+    const hy = ux;
+    ctx.beginPath();
+    ctx.moveTo((x1 + ux * 1.6) * s, (y1 + uy * 1.6) * s);
+    ctx.lineTo((x1 + hx * 1.1) * s, (y1 + hy * 1.1) * s);
+    ctx.lineTo((x1 - hx * 1.1) * s, (y1 - hy * 1.1) * s);
+    ctx.closePath();
+    ctx.fill();
+  }
+  ctx.restore();
+}
+
+/** Per-step error bars (pixels), the current step highlighted. */
+export function errorChart(canvas, errors, current, k) {
+  const { ctx, w, h } = fit(canvas);
+  ctx.clearRect(0, 0, w, h);
+  ctx.fillStyle = "#9aa0ad";
+  ctx.font = "11px system-ui, sans-serif";
+  ctx.textBaseline = "top";
+  if (!errors || errors.length === 0) {
+    ctx.fillText("per-step error of the prediction appears after a strike", 4, 4);
+    return;
+  }
+  const top = 16;
+  const bottom = h - 14;
+  const max = Math.max(2, ...errors) * 1.1;
+  const bw = (w - 40) / errors.length;
+  ctx.fillText(`error per step (px, mean over balls); max ${Math.max(...errors).toFixed(2)}`, 4, 2);
+  for (let j = 0; j < errors.length; j++) {
+    const bh = ((bottom - top) * errors[j]) / max;
+    ctx.fillStyle = j === current - k ? "#56b4e9" : j < current - k ? "#4a6f88" : "#2d3442";
+    ctx.fillRect(34 + j * bw + 0.5, bottom - bh, Math.max(1, bw - 1), bh);
+  }
+  ctx.fillStyle = "#9aa0ad";
+  ctx.textBaseline = "alphabetic";
+  ctx.fillText(`${max.toFixed(1)}`, 2, top + 8);
+  ctx.fillText("0", 2, bottom);
+  ctx.textBaseline = "top";
+  ctx.fillText(`frame ${k}`, 34, bottom + 1);
+  ctx.textAlign = "right";
+  ctx.fillText(`frame ${k + errors.length - 1}`, w - 6, bottom + 1);
+}
+
+/** Small legend swatch: a line in the ball's colour with its dash pattern. */
+export function swatch(canvas, colour, k, predicted) {
+  const { ctx, w, h } = fit(canvas);
+  ctx.clearRect(0, 0, w, h);
+  ctx.lineWidth = 3;
+  ctx.strokeStyle = colour;
+  if (predicted) ctx.setLineDash(PRED_DASH[k % PRED_DASH.length].map((d) => d * 4));
+  ctx.beginPath();
+  ctx.moveTo(2, h / 2);
+  ctx.lineTo(w - 2, h / 2);
+  ctx.stroke();
+}

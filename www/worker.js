@@ -1,0 +1,206 @@
+// The compute side of the page: owns the wasm module, the simulator and the models, so the
+// page's thread only draws. Requests are {id, op, ...}; replies are {id, ok, result | error}.
+// Unsolicited messages: {type: "progress", what, loaded, total}, {type: "panic", message}.
+
+let wasm = null; // the pkg module namespace
+let weightsBytes = null; // kept to load a second backend later
+let preset = "simb";
+const models = {}; // backend -> Model
+let panicked = null;
+
+const post = (m, transfer) => self.postMessage(m, transfer || []);
+
+/** fetch with progress; returns a Uint8Array. */
+async function fetchBytes(url, what) {
+  let res;
+  try {
+    res = await fetch(url, { cache: "no-cache" });
+  } catch (e) {
+    throw new Error(`cannot fetch ${what} (${url}): ${e.message}`);
+  }
+  if (!res.ok) throw new Error(`${what} not found (${url}: HTTP ${res.status})`);
+  const total = Number(res.headers.get("content-length")) || 0;
+  if (!res.body) {
+    const b = new Uint8Array(await res.arrayBuffer());
+    post({ type: "progress", what, loaded: b.length, total: b.length });
+    return b;
+  }
+  const reader = res.body.getReader();
+  const chunks = [];
+  let loaded = 0;
+  for (;;) {
+    const { done, value } = await reader.read();
+    if (done) break;
+    chunks.push(value);
+    loaded += value.length;
+    post({ type: "progress", what, loaded, total });
+  }
+  const out = new Uint8Array(loaded);
+  let o = 0;
+  for (const c of chunks) {
+    out.set(c, o);
+    o += c.length;
+  }
+  post({ type: "progress", what, loaded, total: loaded });
+  return out;
+}
+
+function median(xs) {
+  const s = [...xs].sort((a, b) => a - b);
+  const n = s.length;
+  return n === 0 ? NaN : n % 2 ? s[(n - 1) / 2] : 0.5 * (s[n / 2 - 1] + s[n / 2]);
+}
+
+async function init({ weightsUrl, wasmUrl, presetName }) {
+  preset = presetName || "simb";
+  const pkgUrl = new URL("./pkg/rpin.js", self.location.href).href;
+  const wasmHref = new URL(wasmUrl || "./pkg/rpin_bg.wasm", self.location.href).href;
+  const weightsHref = new URL(weightsUrl || "./weights/simb.safetensors", self.location.href).href;
+  let mod;
+  try {
+    mod = await import(pkgUrl);
+  } catch (e) {
+    throw new Error(`the wasm package is missing or broken (${pkgUrl}): ${e.message}. Build it with scripts/build-web.sh`);
+  }
+  // Wasm and weights download together; the wasm compiles while the weights arrive.
+  const wasmP = fetchBytes(wasmHref, "wasm").then((bytes) =>
+    mod.default({ module_or_path: bytes }).then(() => bytes.length),
+  );
+  const weightsP = fetchBytes(weightsHref, "weights");
+  const [wasmSize, wBytes] = await Promise.all([wasmP, weightsP]);
+  wasm = mod;
+  wasm.setPanicListener((message) => {
+    panicked = message;
+    post({ type: "panic", message });
+  });
+  const t0 = performance.now();
+  let model;
+  try {
+    model = wasm.Model.loadCpu(wBytes, preset);
+  } catch (e) {
+    throw new Error(`the weights file ${weightsHref} cannot be used: ${e.message ?? e}`);
+  }
+  weightsBytes = wBytes;
+  models.cpu = model;
+  return {
+    version: wasm.version(),
+    simd: wasm.simdEnabled(),
+    hasWebgpu: wasm.hasWebgpu(),
+    wasmBytes: wasmSize,
+    weightsBytes: wBytes.length,
+    loadMs: performance.now() - t0,
+    config: JSON.parse(model.configJson()),
+    historyFrames: model.historyFrames,
+    hasPhyre: typeof wasm.phyreTasks === "function",
+  };
+}
+
+async function webgpu() {
+  if (models.webgpu) return { adapter: models.webgpuInfo };
+  if (!wasm.hasWebgpu()) throw new Error("this build was made without the WebGPU backend");
+  if (!self.navigator.gpu) throw new Error("this browser offers no WebGPU (navigator.gpu is missing)");
+  const adapter = await self.navigator.gpu.requestAdapter({ powerPreference: "high-performance" });
+  if (!adapter) throw new Error("WebGPU is present but offers no adapter");
+  const info = adapter.info || {};
+  const adapterInfo = {
+    vendor: info.vendor || "",
+    architecture: info.architecture || "",
+    description: info.description || "",
+    fallback: Boolean(adapter.isFallbackAdapter || info.isFallbackAdapter),
+  };
+  const model = await wasm.Model.loadWebgpu(weightsBytes, preset);
+  models.webgpu = model;
+  models.webgpuInfo = adapterInfo;
+  return { adapter: adapterInfo };
+}
+
+function model(backend) {
+  const m = models[backend];
+  if (!m) throw new Error(`the ${backend} backend is not loaded`);
+  return m;
+}
+
+/** SimB shot: the true video from the aimed start, the model's rollout from its first k frames. */
+async function shot({ positions, velocities, steps, backend, predict = true, inputs = true }) {
+  const m = model(backend);
+  const k = m.historyFrames;
+  const balls = positions.length / 2;
+  const frames = k + steps;
+  const truth = wasm.simbSimulate(Float32Array.from(positions), Float32Array.from(velocities), frames);
+  const history = truth.subarray(0, k * balls * 2);
+  const out = { truth, balls, steps, k, backend };
+  if (predict) {
+    const t0 = performance.now();
+    out.prediction = await m.predictSimb(history, balls, steps);
+    out.ms = performance.now() - t0;
+  }
+  const transfer = [truth.buffer];
+  if (out.prediction) transfer.push(out.prediction.buffer);
+  if (inputs) {
+    out.inputs = [];
+    for (let t = 0; t < k; t++) {
+      const img = wasm.simbFrameRgba(truth.subarray(t * balls * 2, (t + 1) * balls * 2));
+      out.inputs.push(img);
+      transfer.push(img.buffer);
+    }
+  }
+  return [out, transfer];
+}
+
+/** n timed SimB predictions (k frames encoded + `steps` rollout), after `warm` untimed ones. */
+async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3 }) {
+  const m = model(backend);
+  const k = m.historyFrames;
+  const times = [];
+  for (let i = 0; i < warm + n; i++) {
+    const scene = JSON.parse(wasm.simbScene(balls, 1000 + i));
+    const vel = new Float32Array(balls * 2);
+    vel[2 * scene.cue] = scene.velocity[0];
+    vel[2 * scene.cue + 1] = scene.velocity[1];
+    const video = wasm.simbSimulate(Float32Array.from(scene.positions.flat()), vel, k);
+    const t0 = performance.now();
+    const p = await m.predictSimb(video, balls, steps);
+    const dt = performance.now() - t0;
+    if (p.length !== steps * balls * 2) throw new Error("bench: wrong prediction size");
+    if (i >= warm) times.push(dt);
+  }
+  return { backend, n, steps, balls, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), times };
+}
+
+const OPS = {
+  init,
+  webgpu,
+  scene: ({ balls, seed }) => JSON.parse(wasm.simbScene(balls, seed >>> 0)),
+  shot,
+  bench,
+  hash: ({ balls, seed }) => wasm.simbTrajectoryHash(balls, seed >>> 0),
+};
+
+self.onmessage = async (ev) => {
+  const { id, op, ...args } = ev.data || {};
+  if (panicked) {
+    post({ id, ok: false, error: `the wasm module stopped after a panic: ${panicked}` });
+    return;
+  }
+  const fn = OPS[op];
+  if (!fn) {
+    post({ id, ok: false, error: `unknown request '${op}'` });
+    return;
+  }
+  if (op !== "init" && !wasm) {
+    post({ id, ok: false, error: "the wasm module is not loaded" });
+    return;
+  }
+  try {
+    const r = await fn(args);
+    if (Array.isArray(r) && r.length === 2 && Array.isArray(r[1])) post({ id, ok: true, result: r[0] }, r[1]);
+    else post({ id, ok: true, result: r });
+  } catch (e) {
+    const msg = panicked ? `the wasm module panicked: ${panicked}` : e && e.message ? e.message : String(e);
+    post({ id, ok: false, error: msg });
+  }
+};
+
+self.onunhandledrejection = (ev) => {
+  post({ type: "panic", message: `unhandled: ${ev.reason && ev.reason.message ? ev.reason.message : ev.reason}` });
+};
