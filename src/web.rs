@@ -289,6 +289,16 @@ async fn webgpu_device() -> Result<Device, JsValue> {
     if let Some(d) = WEBGPU.with(|w| w.borrow().clone()) {
         return Ok(d);
     }
+    // wgpu expects `navigator.gpu`; ask for it only where it exists (not in Node, say).
+    let global = js_sys::global();
+    let gpu = js_sys::Reflect::get(&global, &"navigator".into())
+        .ok()
+        .filter(|n| n.is_object())
+        .and_then(|n| js_sys::Reflect::get(&n, &"gpu".into()).ok())
+        .filter(|g| g.is_object());
+    if gpu.is_none() {
+        return Err(err("this browser offers no WebGPU (navigator.gpu is missing)"));
+    }
     let device = Device::wgpu_options()
         .init_async()
         .await
@@ -434,57 +444,4 @@ fn simb_outputs(
     let batch = Batch::new(images, &boxes, &valid, balls);
     let out = model.forward(&batch, steps, false, None).map_err(err)?;
     Ok((out.boxes, w as f32, h as f32))
-}
-
-/// Runs an official parity batch (`images` `[B, N, C, H, W]`, `rois` `[B, N, O, 5]`, `g_idx`
-/// `[B, O(O-1), 3]`) and resolves to the flat `[B, T, O, 4]` boxes. For tests.
-#[wasm_bindgen(js_name = forwardOfficial)]
-pub fn forward_official(
-    model: &Model,
-    images: &[f32],
-    image_shape: &[usize],
-    rois: &[f32],
-    g_idx: &[i32],
-    steps: usize,
-) -> Promise {
-    let inner = model.inner.clone();
-    let prepared = (|| -> Result<Tensor<4>, JsValue> {
-        let s: [usize; 5] = image_shape
-            .try_into()
-            .map_err(|_| err("image_shape must have 5 entries"))?;
-        if s.iter().product::<usize>() != images.len() {
-            return Err(err("images do not match image_shape"));
-        }
-        if steps == 0 || steps > MAX_STEPS {
-            return Err(err(format!("steps must be in 1..={MAX_STEPS}")));
-        }
-        let objects = if s[0] * s[1] == 0 {
-            0
-        } else {
-            rois.len() / (5 * s[0] * s[1])
-        };
-        if objects < 2 {
-            return Err(err("need at least 2 objects"));
-        }
-        let t = Tensor::<5>::from_data(TensorData::new(images.to_vec(), s), &inner.model.device());
-        let g: Vec<i64> = g_idx.iter().map(|&x| x as i64).collect();
-        let batch = Batch::from_official(t, rois, &g, objects).map_err(err)?;
-        Ok(inner
-            .model
-            .forward(&batch, steps, false, None)
-            .map_err(err)?
-            .boxes)
-    })();
-    wasm_bindgen_futures::future_to_promise(async move {
-        let boxes = prepared?;
-        let data = boxes
-            .into_data_async()
-            .await
-            .map_err(|e| err(format!("{e:?}")))?;
-        let v = data
-            .convert::<f32>()
-            .into_vec::<f32>()
-            .map_err(|e| err(format!("{e:?}")))?;
-        Ok(Float32Array::from(v.as_slice()).into())
-    })
 }

@@ -15,7 +15,9 @@ const repo = resolve(www, "..");
 // URL prefix -> directory; the first match wins.
 const ROOTS = [
   ["/pkg/", join(repo, "pkg")],
-  ["/weights/", join(repo, "weights")],
+  // RPIN_WEIGHTS_DIR serves another folder at /weights/ (the browser test uses it when the
+  // trained weights are absent).
+  ["/weights/", process.env.RPIN_WEIGHTS_DIR ? resolve(process.env.RPIN_WEIGHTS_DIR) : join(repo, "weights")],
   ["/assets/", join(repo, "assets")],
   ["/", www],
 ];

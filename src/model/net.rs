@@ -153,6 +153,12 @@ pub struct Trace {
     pub graph0: Option<Tensor<4>>,
 }
 
+impl std::fmt::Debug for Rpin {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Rpin({})", self.cfg.name)
+    }
+}
+
 impl Rpin {
     pub fn new(cfg: &RpinConfig, seed: u64, device: &Device) -> Result<Self, String> {
         cfg.validate()?;

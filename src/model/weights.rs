@@ -370,7 +370,7 @@ pub fn export(model: &mut Rpin) -> Vec<(String, HostTensor)> {
     e.0
 }
 
-pub const FORMAT_KEY: &str = "format";
+pub const FORMAT_KEY: &str = "rpin_format";
 pub const FORMAT_VALUE: &str = "rpin-weights-v1";
 pub const CONFIG_KEY: &str = "rpin_config";
 
@@ -438,7 +438,7 @@ pub fn load_bytes(
         Ok(c) => c,
         Err(e) => match expect {
             Some(c) => {
-                if meta.contains_key(FORMAT_KEY) {
+                if meta.contains_key(CONFIG_KEY) {
                     return Err(e);
                 }
                 c.clone()

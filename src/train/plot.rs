@@ -38,18 +38,19 @@ pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
     let ymax = ys.iter().cloned().fold(0.0, f64::max).max(ymin * 10.0);
     let mut chart = ChartBuilder::on(&root)
         .margin(15)
-        .x_label_area_size(10)
-        .y_label_area_size(10)
         .build_cartesian_2d(0f64..xmax, (ymin..ymax).log_scale())
         .map_err(|e| e.to_string())?;
-    chart
-        // No fonts are assumed on the machine: the mesh is drawn without text; the README
-        // gives the axes (step; log loss in blue, validation error in red).
-        .configure_mesh()
-        .x_labels(0)
-        .y_labels(0)
-        .draw()
-        .map_err(|e| e.to_string())?;
+    // No fonts are assumed on the machine, so no text: grey lines mark each power of ten
+    // (log scale); blue is the training loss, red the validation error on [0, T].
+    let mut decade = 10f64.powf(ymin.log10().floor());
+    while decade <= ymax {
+        if decade >= ymin {
+            chart
+                .draw_series(LineSeries::new(vec![(0.0, decade), (xmax, decade)], &RGBColor(210, 210, 210)))
+                .map_err(|e| e.to_string())?;
+        }
+        decade *= 10.0;
+    }
     chart
         .draw_series(LineSeries::new(train, &BLUE))
         .map_err(|e| e.to_string())?

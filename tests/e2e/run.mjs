@@ -1,0 +1,260 @@
+// Browser test of the page: headless system Chromium driven by playwright-core.
+//
+//   node tests/e2e/run.mjs            (after scripts/build-web.sh; tests/e2e needs `npm ci`)
+//
+// Runs twice: with --enable-unsafe-webgpu (the WebGPU backend, on a software adapter here)
+// and with --disable-gpu (the CPU fallback must take over by itself). Screenshots go to
+// tests/e2e/out/. Exits non-zero on the first failed check.
+import { spawn, execFileSync } from "node:child_process";
+import { copyFileSync, existsSync, mkdirSync, mkdtempSync, writeFileSync } from "node:fs";
+import { tmpdir } from "node:os";
+import { dirname, join } from "node:path";
+import { fileURLToPath } from "node:url";
+import { chromium } from "playwright-core";
+
+const here = dirname(fileURLToPath(import.meta.url));
+const repo = join(here, "..", "..");
+const out = join(here, "out");
+mkdirSync(out, { recursive: true });
+const started = Date.now();
+const log = (...a) => console.log(`[${((Date.now() - started) / 1000).toFixed(1)}s]`, ...a);
+const results = { runs: {} };
+
+function fail(msg) {
+  throw new Error(msg);
+}
+function check(cond, msg) {
+  if (!cond) fail(msg);
+  log("ok", msg);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Server: www/serve.mjs on a free port. Without trained weights, the parity fixture's weights
+// (same architecture, untrained) stand in.
+
+async function startServer() {
+  const env = { ...process.env };
+  if (!existsSync(join(repo, "weights", "simb.safetensors"))) {
+    const dir = mkdtempSync(join(tmpdir(), "rpin-weights-"));
+    copyFileSync(join(repo, "tests", "fixtures", "simb_seed0", "weights.safetensors"), join(dir, "simb.safetensors"));
+    env.RPIN_WEIGHTS_DIR = dir;
+    log("weights/simb.safetensors is absent: serving the untrained fixture weights instead");
+  }
+  const child = spawn(process.execPath, [join(repo, "www", "serve.mjs"), "0"], { env, stdio: ["ignore", "pipe", "inherit"] });
+  const url = await new Promise((ok, no) => {
+    let buf = "";
+    const timer = setTimeout(() => no(new Error("server did not start")), 10000);
+    child.stdout.on("data", (d) => {
+      buf += d;
+      const m = /listening (http:\/\/\S+)/.exec(buf);
+      if (m) {
+        clearTimeout(timer);
+        ok(m[1]);
+      }
+    });
+    child.on("exit", (c) => no(new Error(`server exited with ${c}`)));
+  });
+  return { child, url };
+}
+
+// ---------------------------------------------------------------------------------------------
+
+const chromiumPath = (() => {
+  try {
+    return execFileSync("which", ["chromium"], { encoding: "utf8" }).trim();
+  } catch {
+    fail("chromium is not installed (apt-get install -y chromium)");
+  }
+})();
+const BASE_FLAGS = ["--headless", "--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"];
+
+async function canvasHash(page, id) {
+  return page.evaluate((id) => {
+    const c = document.getElementById(id);
+    const d = c.getContext("2d").getImageData(0, 0, c.width, c.height).data;
+    let h = 2166136261;
+    for (let i = 0; i < d.length; i += 4) h = Math.imul(h ^ (d[i] | (d[i + 1] << 8) | (d[i + 2] << 16)), 16777619);
+    return h >>> 0;
+  }, id);
+}
+
+async function waitReady(page, timeout = 30000) {
+  await page.waitForFunction(() => window.rpinState && (window.rpinState.ready || window.rpinState.error), null, { timeout });
+  const s = await page.evaluate(() => window.rpinState);
+  if (s.error) fail(`page error: ${s.error}`);
+  return s;
+}
+
+function watchConsole(page, name) {
+  const errors = [];
+  page.on("console", (m) => {
+    if (m.type() === "error") errors.push(`${name}: console.error: ${m.text()}`);
+  });
+  page.on("pageerror", (e) => errors.push(`${name}: page error: ${e.message}`));
+  return errors;
+}
+
+async function run(name, flags, { backend, expectBackend, benchN }) {
+  log(`=== run '${name}' (${flags.join(" ")})`);
+  const browser = await chromium.launch({ executablePath: chromiumPath, headless: true, args: [...BASE_FLAGS, ...flags] });
+  const r = {};
+  results.runs[name] = r;
+  try {
+    const context = await browser.newContext({ viewport: { width: 1100, height: 900 }, deviceScaleFactor: 1 });
+    const page = await context.newPage();
+    const consoleErrors = watchConsole(page, name);
+    const query = backend ? `?backend=${backend}` : "";
+    const t0 = Date.now();
+    await page.goto(`${server.url}${query}#mode=simb&balls=3&seed=1234&steps=20`);
+    let s = await waitReady(page);
+    r.readyMs = Date.now() - t0;
+    r.readyInPageMs = s.timings.readyMs;
+    log(`ready after ${r.readyMs} ms (page: ${s.timings.readyMs.toFixed(0)} ms from script start)`);
+    check(s.mode === "simb" && s.phase === "aim", "page starts aiming in SimB mode");
+    check(s.scene.balls === 3 && s.scene.seed === 1234, "scene comes from the URL");
+
+    // The backend choice settles after WebGPU was tried.
+    await page.waitForFunction(() => document.getElementById("backend-note").textContent !== "" && !/Starting/.test(document.getElementById("backend-note").textContent), null, { timeout: 60000 });
+    s = await page.evaluate(() => window.rpinState);
+    r.backend = s.backend;
+    r.webgpu = s.webgpu;
+    log(`backend in use: ${s.backend}; webgpu: ${JSON.stringify(s.webgpu)}`);
+    if (expectBackend === "cpu") check(s.backend === "cpu", "the CPU backend takes over without a GPU");
+    if (expectBackend === "webgpu") {
+      if (s.webgpu && s.webgpu.ok) check(s.backend === "webgpu", "the WebGPU backend is in use");
+      else log(`WebGPU backend not exercised: ${s.webgpu ? s.webgpu.why : "not tried"}`);
+    }
+    const before = await page.evaluate(() => window.rpinState.predictions);
+    await page.waitForFunction((n) => window.rpinState.predictions >= 1, before, { timeout: 30000 });
+    await page.screenshot({ path: join(out, `simb-aim-${name}.png`) });
+
+    // A real mouse drag back from the cue ball.
+    const box = await page.locator("#table").boundingBox();
+    const cue = s.cueBallPx;
+    const x0 = box.x + cue.x;
+    const y0 = box.y + cue.y;
+    const hashBefore = await canvasHash(page, "table");
+    const predsBefore = await page.evaluate(() => window.rpinState.predictions);
+    await page.mouse.move(x0, y0);
+    await page.mouse.down();
+    const pull = [-70, -35];
+    for (let i = 1; i <= 12; i++) {
+      await page.mouse.move(x0 + (pull[0] * i) / 12, y0 + (pull[1] * i) / 12);
+      await page.waitForTimeout(40);
+    }
+    await page.waitForFunction((n) => window.rpinState.predictions > n, predsBefore, { timeout: 30000 });
+    const during = await page.evaluate(() => ({ phase: window.rpinState.phase, p: window.rpinState.lastPrediction }));
+    check(during.phase === "aim" && during.p.positions.length === 20 * 3 * 2, "live prediction while dragging");
+    await page.screenshot({ path: join(out, `simb-drag-${name}.png`) });
+    await page.mouse.up();
+    await page.waitForFunction(() => window.rpinState.phase === "shot" && window.rpinState.lastTruth, null, { timeout: 30000 });
+    await page.waitForFunction(() => document.getElementById("scrub").value === document.getElementById("scrub").max, null, { timeout: 20000 });
+    s = await page.evaluate(() => window.rpinState);
+    const aim = s.lastTruth.aim;
+    check(aim[0] > 0 && aim[1] > 0, `the shot goes away from the pull (aim ${aim.map((x) => x.toFixed(2))})`);
+    check(s.lastTruth.positions.length === 24 * 3 * 2, "true path: 24 frames of 3 balls");
+    check(s.lastPrediction.positions.length === 20 * 3 * 2 && s.lastPrediction.positions.every(Number.isFinite), "predicted path: 20 steps of 3 balls");
+    check(s.draws.truth > 0 && s.draws.prediction > 0, "true and predicted paths drawn");
+    const hashAfter = await canvasHash(page, "table");
+    check(hashAfter !== hashBefore, "table canvas changed");
+    const errText = await page.textContent("#stat-error");
+    check(/px over 20 steps/.test(errText), `per-step error shown (${errText})`);
+    r.predictionMs = s.lastPrediction.ms;
+    r.shotBackend = s.lastPrediction.backend;
+    await page.screenshot({ path: join(out, `simb-shot-${name}.png`) });
+
+    // The shared link reproduces scene and shot.
+    const link = page.url();
+    check(/v=/.test(link) && /seed=1234/.test(link), `URL holds scene and shot (${link.split("#")[1]})`);
+    const page2 = await context.newPage();
+    const consoleErrors2 = watchConsole(page2, `${name}/link`);
+    await page2.goto(link);
+    await waitReady(page2);
+    await page2.waitForFunction(() => window.rpinState.phase === "shot" && window.rpinState.lastTruth, null, { timeout: 30000 });
+    const s2 = await page2.evaluate(() => window.rpinState);
+    check(JSON.stringify(s2.scene.positions) === JSON.stringify(s.scene.positions), "link: same table");
+    check(JSON.stringify(s2.lastTruth.positions) === JSON.stringify(s.lastTruth.positions), "link: same true trajectory");
+    const maxDiff = Math.max(...s2.lastPrediction.positions.map((v, i) => Math.abs(v - s.lastPrediction.positions[i])));
+    check(maxDiff < 1e-3 || s2.lastPrediction.backend !== s.lastPrediction.backend, `link: same prediction (max diff ${maxDiff.toExponential(1)})`);
+    await page2.close();
+
+    // Keyboard: nudge the aim, strike with Enter, reset with R.
+    await page.focus("#table");
+    const predsK = await page.evaluate(() => window.rpinState.predictions);
+    await page.keyboard.press("ArrowRight");
+    await page.keyboard.press("ArrowUp");
+    await page.keyboard.press("Enter");
+    await page.waitForFunction((n) => window.rpinState.phase === "shot" && window.rpinState.predictions > n, predsK, { timeout: 30000 });
+    const aimK = await page.evaluate(() => window.rpinState.lastTruth.aim);
+    check(Math.abs(Math.hypot(...aimK) - Math.hypot(...aim) - 0.25) < 1e-6, "keyboard: arrows nudge, Enter strikes");
+    await page.keyboard.press("r");
+    await page.waitForFunction(() => window.rpinState.phase === "aim", null, { timeout: 5000 });
+    log("ok keyboard: R resets");
+
+    // More balls, and a phone-width layout.
+    await page.selectOption("#balls", "6");
+    await page.waitForFunction(() => window.rpinState.scene.balls === 6 && window.rpinState.lastPrediction && window.rpinState.lastPrediction.balls === 6, null, { timeout: 30000 });
+    await page.keyboard.press("Enter");
+    await page.waitForFunction(() => window.rpinState.phase === "shot" && window.rpinState.lastTruth.balls === 6, null, { timeout: 30000 });
+    await page.waitForTimeout(1400);
+    await page.screenshot({ path: join(out, `simb-6balls-${name}.png`) });
+    log("ok six balls");
+    await page.setViewportSize({ width: 390, height: 844 });
+    await page.waitForTimeout(300);
+    await page.screenshot({ path: join(out, `simb-phone-${name}.png`), fullPage: true });
+    const overflow = await page.evaluate(() => document.documentElement.scrollWidth - window.innerWidth);
+    check(overflow <= 1, `phone width: no horizontal scroll (${overflow}px)`);
+
+    // Touch works through pointer events; check the canvas does not scroll on touch.
+    const touchAction = await page.evaluate(() => getComputedStyle(document.getElementById("table")).touchAction);
+    check(touchAction === "none", "canvas takes touch gestures");
+
+    check(consoleErrors.length === 0 && consoleErrors2.length === 0, `no console errors${consoleErrors.length ? ": " + consoleErrors.join(" | ") : ""}${consoleErrors2.join(" | ")}`);
+
+    // Broken weights: a clear message in the page.
+    for (const [what, url, pattern] of [
+      ["corrupt", "test/corrupt.safetensors", /cannot be used|safetensors/i],
+      ["truncated", "test/truncated.safetensors", /cannot be used|safetensors|corrupt/i],
+      ["missing", "test/no-such-file.safetensors", /not found|404/i],
+    ]) {
+      const p = await context.newPage();
+      await p.goto(`${server.url}?weights=${url}`);
+      await p.waitForFunction(() => window.rpinState && window.rpinState.error, null, { timeout: 30000 });
+      const msg = await p.evaluate(() => window.rpinState.error);
+      const visible = await p.isVisible("#error");
+      check(visible && pattern.test(msg) && !(await p.evaluate(() => window.rpinState.ready)), `${what} weights: in-page error "${msg.slice(0, 90)}"`);
+      if (what === "corrupt") await p.screenshot({ path: join(out, `error-${name}.png`) });
+      await p.close();
+    }
+
+    // Benchmark page.
+    const pb = await context.newPage();
+    const benchErrors = watchConsole(pb, `${name}/bench`);
+    await pb.goto(`${server.url}bench.html?n=${benchN}${backend === "cpu" ? "&backend=cpu" : ""}`);
+    await pb.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
+    const bench = await pb.evaluate(() => window.rpinBench);
+    check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}`);
+    r.bench = bench;
+    for (const [b, v] of Object.entries(bench.backends)) log(`bench ${b}: SimB median ${v.simb_ms.toFixed(1)} ms${v.phyre_ms ? `, PHYRE ${v.phyre_ms.toFixed(1)} ms` : ""}`);
+    await pb.screenshot({ path: join(out, `bench-${name}.png`), fullPage: true });
+    check(benchErrors.length === 0, "bench: no console errors");
+    await pb.close();
+  } finally {
+    await browser.close();
+  }
+}
+
+const server = await startServer();
+let code = 0;
+try {
+  await run("webgpu", ["--enable-unsafe-webgpu", "--enable-features=Vulkan", "--use-angle=swiftshader", "--use-webgpu-adapter=swiftshader"], { backend: "webgpu", expectBackend: "webgpu", benchN: 10 });
+  await run("cpu", ["--disable-gpu"], { backend: null, expectBackend: "cpu", benchN: 50 });
+  log(`all browser checks passed in ${((Date.now() - started) / 1000).toFixed(0)} s`);
+} catch (e) {
+  console.error(`FAILED: ${e.message}`);
+  code = 1;
+} finally {
+  writeFileSync(join(out, "results.json"), JSON.stringify(results, null, 2));
+  server.child.kill();
+}
+process.exit(code);

@@ -1,0 +1,181 @@
+//! The model against the official code: parity fixtures, parameter counts, and every kind of bad
+//! weights file.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+use rpin::model::weights::{
+    load_bytes, load_into, param_count, read_file, read_safetensors, save_bytes, write_safetensors,
+    WeightsError,
+};
+use rpin::model::{Rpin, RpinConfig};
+
+fn fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/simb_seed0")
+}
+
+fn shared(name: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/parity").join(name);
+    if p.join("config.json").exists() {
+        Some(p)
+    } else {
+        eprintln!("NOTE: {} is not present; skipping that fixture", p.display());
+        None
+    }
+}
+
+fn parity(dir: &Path) {
+    let r = rpin::parity::run(dir, &Device::flex()).expect("parity run");
+    for l in &r.lines {
+        eprintln!("{l}");
+    }
+    eprintln!("max_abs_diff {:.3e}", r.max_diff);
+    assert!(!r.failed, "parity failed for {}", dir.display());
+    assert!(r.max_diff <= 1e-4);
+    // Both weight files of the SimB fixture are exercised.
+    if dir.join("checkpoint.pth").exists() {
+        assert!(r.lines.iter().any(|l| l.contains("checkpoint.pth")));
+    }
+}
+
+#[test]
+fn simb_parity_fixture_matches_official_outputs() {
+    parity(&fixture());
+}
+
+#[test]
+fn phyre_parity_fixtures_match_when_present() {
+    for name in ["phyre_seed0", "phyre_plan_seed0"] {
+        if let Some(d) = shared(name) {
+            parity(&d);
+        }
+    }
+}
+
+#[test]
+fn parameter_counts_equal_the_official_ones() {
+    let d = Device::flex();
+    for (name, want) in [("simb", 1_208_996), ("phyre", 10_158_653), ("phyre-plan", 16_976_702)] {
+        let mut m = Rpin::new(&RpinConfig::preset(name).unwrap(), 0, &d).unwrap();
+        let (p, _) = param_count(&mut m);
+        eprintln!("{name}: {p} parameters");
+        assert_eq!(p, want, "{name}");
+    }
+}
+
+fn simb_tensors() -> rpin::model::weights::TensorMap {
+    read_file(&fixture().join("weights.safetensors")).unwrap().0
+}
+
+fn mismatch(e: WeightsError) -> Vec<String> {
+    match e {
+        WeightsError::Mismatch(v) => v,
+        other => panic!("expected a mismatch, got {other}"),
+    }
+}
+
+#[test]
+fn renamed_tensor_is_named_as_missing_and_unexpected() {
+    let mut t = simb_tensors();
+    let v = t.remove("bbox_decoder.weight").unwrap();
+    t.insert("bbox_decoder.weights".into(), v);
+    let mut m = Rpin::new(&RpinConfig::simb(), 0, &Device::flex()).unwrap();
+    let p = mismatch(load_into(&mut m, t).unwrap_err());
+    assert!(p.iter().any(|s| s.contains("missing tensor bbox_decoder.weight ") && s.contains("[4, 576]")), "{p:?}");
+    assert!(p.iter().any(|s| s.contains("unexpected tensor bbox_decoder.weights")), "{p:?}");
+}
+
+#[test]
+fn wrong_shape_names_expected_and_found() {
+    let mut t = simb_tensors();
+    let w = t.get_mut("predictor.0.weight").unwrap();
+    w.shape = vec![64, 128, 1, 1];
+    w.data.truncate(64 * 128);
+    let mut m = Rpin::new(&RpinConfig::simb(), 0, &Device::flex()).unwrap();
+    let p = mismatch(load_into(&mut m, t).unwrap_err());
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert!(p[0].contains("predictor.0.weight has shape [64, 128, 1, 1], expected [64, 256, 1, 1]"), "{p:?}");
+}
+
+#[test]
+fn wrong_architecture_is_rejected_with_every_problem() {
+    // SimB weights into the PHYRE architecture.
+    let mut m = Rpin::new(&RpinConfig::phyre(), 0, &Device::flex()).unwrap();
+    let p = mismatch(load_into(&mut m, simb_tensors()).unwrap_err());
+    assert!(p.len() > 100, "{} problems", p.len());
+    assert!(p.iter().any(|s| s.contains("missing tensor mask_decoder.0.weight")));
+    assert!(p.iter().any(|s| s.contains("backbone.conv1.weight has shape [16, 3, 7, 7], expected [64, 3, 7, 7]")));
+    assert!(p.iter().any(|s| s.contains("unexpected tensor graph.3.")));
+}
+
+#[test]
+fn truncated_and_foreign_files_are_unreadable_not_panics() {
+    let bytes = std::fs::read(fixture().join("weights.safetensors")).unwrap();
+    for cut in [0, 7, 100, bytes.len() / 2, bytes.len() - 1] {
+        let e = read_safetensors(&bytes[..cut]).unwrap_err();
+        assert!(matches!(e, WeightsError::Unreadable(_)), "cut {cut}: {e}");
+    }
+    let e = load_bytes(b"this is not a weights file", None, &Device::flex()).unwrap_err();
+    assert!(e.to_string().contains("unreadable"), "{e}");
+    // A truncated .pth.
+    let pth = std::fs::read(fixture().join("checkpoint.pth")).unwrap();
+    let dir = std::env::temp_dir().join(format!("rpin-trunc-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("cut.pth");
+    std::fs::write(&p, &pth[..pth.len() / 3]).unwrap();
+    let e = read_file(&p).unwrap_err();
+    assert!(matches!(e, WeightsError::Unreadable(_)), "{e}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn nan_weights_are_rejected() {
+    let mut t = simb_tensors();
+    t.get_mut("bbox_decoder.bias").unwrap().data[0] = f32::NAN;
+    let mut m = Rpin::new(&RpinConfig::simb(), 0, &Device::flex()).unwrap();
+    let p = mismatch(load_into(&mut m, t).unwrap_err());
+    assert!(p[0].contains("bbox_decoder.bias holds NaN"), "{p:?}");
+}
+
+#[test]
+fn own_format_round_trips_and_refuses_the_wrong_config() {
+    let d = Device::flex();
+    let mut m = Rpin::new(&RpinConfig::simb_small(), 3, &d).unwrap();
+    let bytes = save_bytes(&mut m, BTreeMap::new()).unwrap();
+    let mut back = load_bytes(&bytes, Some(&RpinConfig::simb_small()), &d).unwrap();
+    let a = rpin::model::weights::export(&mut m);
+    let b = rpin::model::weights::export(&mut back);
+    assert_eq!(a.len(), b.len());
+    for ((na, ta), (nb, tb)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        assert_eq!(ta.data, tb.data, "{na}");
+    }
+    let e = load_bytes(&bytes, Some(&RpinConfig::simb()), &d).unwrap_err();
+    assert!(matches!(e, WeightsError::WrongConfig(_)), "{e}");
+    // An official state_dict (no config inside) needs the caller's config.
+    let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
+    assert!(load_bytes(&official, None, &d).is_err());
+    load_bytes(&official, Some(&RpinConfig::simb()), &d).expect("official state_dict with a config");
+    // An rpin file whose stored config is corrupt.
+    let (tensors, mut meta) = read_safetensors(&bytes).unwrap();
+    meta.insert("rpin_config".into(), "{not json".into());
+    let named: Vec<_> = tensors.into_iter().collect();
+    let bad = write_safetensors(&named, meta).unwrap();
+    let e = load_bytes(&bad, None, &d).unwrap_err();
+    assert!(e.to_string().contains("stored config is invalid"), "{e}");
+}
+
+#[test]
+fn forward_rejects_bad_inputs_with_errors() {
+    let d = Device::flex();
+    let cfg = RpinConfig::simb_small();
+    let m = Rpin::new(&cfg, 0, &d).unwrap();
+    let mut b = rpin::bench::dummy_batch(&cfg, 1, &d);
+    b.rois[0][1] = f32::NAN;
+    let e = m.forward(&b, 5, false, None).err().expect("NaN RoI must fail");
+    assert!(e.contains("not finite"), "{e}");
+    let b = rpin::bench::dummy_batch(&RpinConfig::phyre_small(), 1, &d);
+    let e = m.forward(&b, 5, false, None).err().expect("wrong history length must fail");
+    assert!(e.contains("history frames"), "{e}");
+}

@@ -1,0 +1,227 @@
+//! The page's wasm surface, run in wasm by
+//! `wasm-pack test --node --release -- --no-default-features --features web`:
+//! weights from bytes, SimB predictions, error paths, the official SimB parity fixture on the
+//! CPU backend, and SimB determinism against the native value (checked natively below too).
+
+/// `trajectory_hash` of the paper config's video from seed 0 (3 balls, 100 frames), the same
+/// natively and in wasm.
+const SIMB_SEED0_HASH: u64 = 0x0000_0000_0000_0000;
+
+#[cfg(not(target_arch = "wasm32"))]
+#[test]
+fn native_trajectory_hash_matches_the_wasm_constant() {
+    use rpin::sim::simb::{generate, trajectory_hash, SimbConfig};
+    let v = generate(&SimbConfig::paper(), 0).unwrap();
+    assert_eq!(
+        trajectory_hash(&v),
+        SIMB_SEED0_HASH,
+        "native hash {:#018x}",
+        trajectory_hash(&v)
+    );
+}
+
+#[cfg(target_arch = "wasm32")]
+mod wasm {
+    use super::SIMB_SEED0_HASH;
+    use burn::tensor::{Device, Tensor, TensorData};
+    use js_sys::{Float32Array, Promise};
+    use rpin::model::weights::{load_into, read_safetensors};
+    use rpin::model::{Batch, Rpin, RpinConfig};
+    use rpin::sim::simb::{generate, trajectory_hash, SimbConfig};
+    use rpin::web::{self, Model};
+    use wasm_bindgen::JsValue;
+    use wasm_bindgen_futures::JsFuture;
+    use wasm_bindgen_test::*;
+
+    const WEIGHTS: &[u8] = include_bytes!("fixtures/simb_seed0/weights.safetensors");
+    const IO: &[u8] = include_bytes!("fixtures/simb_seed0/io.safetensors");
+    const CONFIG: &[u8] = include_bytes!("fixtures/simb_seed0/config.json");
+
+    fn message(e: JsValue) -> String {
+        js_sys::Error::from(e).message().into()
+    }
+
+    async fn resolve(p: Promise) -> Result<Vec<f32>, String> {
+        JsFuture::from(p)
+            .await
+            .map(|v| Float32Array::from(v).to_vec())
+            .map_err(message)
+    }
+
+    /// io.safetensors tensors as f32 (int64 widened), by name.
+    fn io(name: &str) -> (Vec<usize>, Vec<f32>) {
+        use safetensors::{Dtype, SafeTensors};
+        let st = SafeTensors::deserialize(IO).expect("io.safetensors");
+        let v = st.tensor(name).expect(name);
+        let raw = v.data();
+        let data = match v.dtype() {
+            Dtype::F32 => raw
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            Dtype::I64 => raw
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f32)
+                .collect(),
+            d => panic!("{name}: dtype {d:?}"),
+        };
+        (v.shape().to_vec(), data)
+    }
+
+    fn scene_history(balls: usize, seed: u32, k: usize) -> (Vec<f32>, Vec<f32>) {
+        let s: serde_json::Value =
+            serde_json::from_str(&web::simb_scene(balls, seed).unwrap()).unwrap();
+        let pos: Vec<f32> = s["positions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|p| p.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32))
+            .collect();
+        let cue = s["cue"].as_u64().unwrap() as usize;
+        let mut vel = vec![0f32; 2 * balls];
+        vel[2 * cue] = s["velocity"][0].as_f64().unwrap() as f32;
+        vel[2 * cue + 1] = s["velocity"][1].as_f64().unwrap() as f32;
+        let video = web::simb_simulate(&pos, &vel, k + 20).unwrap().to_vec();
+        (video[..k * balls * 2].to_vec(), video)
+    }
+
+    #[wasm_bindgen_test]
+    fn simb_determinism_matches_native() {
+        let v = generate(&SimbConfig::paper(), 0).unwrap();
+        assert_eq!(trajectory_hash(&v), SIMB_SEED0_HASH, "wasm hash {:#018x}", trajectory_hash(&v));
+        assert_eq!(
+            web::simb_trajectory_hash(3, 0).unwrap(),
+            format!("{SIMB_SEED0_HASH:016x}")
+        );
+    }
+
+    #[wasm_bindgen_test]
+    fn simb_parity_on_cpu_backend() {
+        let device = Device::flex();
+        let cfg_json: serde_json::Value = serde_json::from_slice(CONFIG).unwrap();
+        let cfg = RpinConfig::from_fixture_json(&cfg_json).unwrap();
+        let (tensors, _) = read_safetensors(WEIGHTS).unwrap();
+        let mut model = Rpin::new(&cfg, 0, &device).unwrap();
+        load_into(&mut model, tensors).unwrap();
+        let (ishape, images) = io("images");
+        let (rshape, rois) = io("rois");
+        let (_, g_idx) = io("g_idx");
+        let g_idx: Vec<i64> = g_idx.iter().map(|&x| x as i64).collect();
+        let s: [usize; 5] = ishape.try_into().unwrap();
+        let images = Tensor::<5>::from_data(TensorData::new(images, s), &device);
+        let batch = Batch::from_official(images, &rois, &g_idx, rshape[2]).unwrap();
+        let out = model
+            .forward(&batch, cfg.pred_size_test, false, None)
+            .unwrap();
+        let ours = out.boxes.into_data().convert::<f32>().into_vec::<f32>().unwrap();
+        let (oshape, theirs) = io("out_boxes");
+        assert_eq!(ours.len(), theirs.len(), "out_boxes {oshape:?}");
+        let max = ours
+            .iter()
+            .zip(&theirs)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) });
+        assert!(max <= 1e-4, "out_boxes max abs diff {max:e} > 1e-4");
+    }
+
+    #[wasm_bindgen_test]
+    async fn loads_weights_and_predicts_a_scene() {
+        let model = Model::load_cpu(WEIGHTS, "simb").map_err(message).unwrap();
+        assert_eq!(model.backend(), "cpu");
+        let k = model.history_frames();
+        assert_eq!(k, 4);
+        for balls in [3usize, 6] {
+            let (history, _) = scene_history(balls, 7, k);
+            let p = resolve(model.predict_simb(&history, balls, 20)).await.unwrap();
+            assert_eq!(p.len(), 20 * balls * 2);
+            assert!(p.iter().all(|x| x.is_finite()));
+            // Same input, same output.
+            let q = resolve(model.predict_simb(&history, balls, 20)).await.unwrap();
+            assert_eq!(p, q);
+        }
+    }
+
+    #[wasm_bindgen_test]
+    fn corrupt_weights_are_errors() {
+        for (what, bytes) in [
+            ("empty", &b""[..]),
+            ("text", &b"definitely not weights"[..]),
+            ("cut short", &WEIGHTS[..WEIGHTS.len() / 2]),
+            ("header only", &WEIGHTS[..64]),
+        ] {
+            let e = Model::load_cpu(bytes, "simb").err().map(message);
+            assert!(e.is_some(), "{what}: loaded");
+            assert!(!e.unwrap().is_empty(), "{what}: empty message");
+        }
+        // Garbage in the middle of the tensor data is caught when it is not finite.
+        let mut bad = WEIGHTS.to_vec();
+        let n = bad.len();
+        for b in &mut bad[n - 4096..] {
+            *b = 0xff;
+        }
+        let e = Model::load_cpu(&bad, "simb").err().map(message).unwrap();
+        assert!(e.contains("NaN") || e.contains("infinite"), "{e}");
+        // A known preset of another architecture is refused.
+        let e = Model::load_cpu(WEIGHTS, "phyre").err().map(message).unwrap();
+        assert!(!e.is_empty());
+        let e = Model::load_cpu(WEIGHTS, "no-such-model").err().map(message).unwrap();
+        assert!(e.contains("unknown config"), "{e}");
+    }
+
+    #[wasm_bindgen_test]
+    async fn invalid_inputs_are_errors() {
+        let model = Model::load_cpu(WEIGHTS, "simb").unwrap();
+        let (history, _) = scene_history(3, 1, 4);
+        let mut nan = history.clone();
+        nan[5] = f32::NAN;
+        let mut far = history.clone();
+        far[0] = 1e6;
+        let cases: Vec<(&str, Vec<f32>, usize, usize)> = vec![
+            ("NaN", nan, 3, 20),
+            ("off the table", far, 3, 20),
+            ("short", history[..10].to_vec(), 3, 20),
+            ("zero steps", history.clone(), 3, 0),
+            ("too many steps", history.clone(), 3, 100_000),
+            ("one ball", history[..8].to_vec(), 1, 20),
+            ("too many balls", vec![10.0; 4 * 2 * 1000], 1000, 20),
+        ];
+        for (what, h, balls, steps) in cases {
+            let r = resolve(model.predict_simb(&h, balls, steps)).await;
+            assert!(r.is_err(), "{what}: predicted");
+        }
+        // The simulator's checks come back as errors too.
+        assert!(web::simb_simulate(&[f32::NAN, 1.0, 10.0, 10.0, 20.0, 20.0], &[0.0; 6], 10).is_err());
+        assert!(web::simb_simulate(&[10.0, 10.0, 10.5, 10.0, 30.0, 30.0], &[0.0; 6], 10).is_err());
+        assert!(web::simb_simulate(&[10.0, 10.0, 20.0, 20.0, 30.0, 30.0], &[1e9, 0.0, 0.0, 0.0, 0.0, 0.0], 10).is_err());
+        assert!(web::simb_simulate(&[10.0, 10.0, 20.0, 20.0, 30.0], &[0.0; 5], 10).is_err());
+        assert!(web::simb_simulate(&[10.0, 10.0, 20.0, 20.0, 30.0, 30.0], &[0.0; 6], 0).is_err());
+        assert!(web::simb_scene(1, 0).is_err());
+        assert!(web::simb_scene(100, 0).is_err());
+        assert!(web::simb_frame_rgba(&[f32::INFINITY, 0.0, 1.0, 1.0]).is_err());
+        // The model still works after all of that.
+        let p = resolve(model.predict_simb(&history, 3, 5)).await.unwrap();
+        assert_eq!(p.len(), 5 * 3 * 2);
+    }
+
+    #[wasm_bindgen_test]
+    async fn webgpu_is_refused_cleanly_without_a_gpu() {
+        // Node offers no WebGPU adapter: loading must fail with a message, not a panic.
+        let r = Model::load_webgpu(WEIGHTS.to_vec(), "simb".into()).await;
+        assert!(r.is_err());
+        assert!(!message(r.err().unwrap()).is_empty());
+    }
+
+    #[wasm_bindgen_test]
+    fn scene_and_frame() {
+        let s: serde_json::Value = serde_json::from_str(&web::simb_scene(4, 3).unwrap()).unwrap();
+        assert_eq!(s["balls"], 4);
+        assert_eq!(s["positions"].as_array().unwrap().len(), 4);
+        let img = web::simb_frame_rgba(&[10.0, 10.0, 30.0, 30.0, 50.0, 50.0]).unwrap();
+        assert_eq!(img.length(), 64 * 64 * 4);
+        assert_eq!(web::f16_to_f32(0x3c00), 1.0);
+        assert_eq!(web::f16_to_f32(0xc000), -2.0);
+        assert_eq!(web::f16_to_f32(0x0001), 2f32.powi(-24));
+        assert_eq!(web::f16_to_f32(0x7bff), 65504.0);
+        assert!(web::f16_to_f32(0x7e00).is_nan());
+    }
+}

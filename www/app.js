@@ -1,0 +1,689 @@
+// The demo page: SimB billiards with live RPIN predictions. All compute runs in worker.js.
+import { Engine, median } from "./client.js";
+import * as D from "./draw.js";
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+if (params.has("bench")) location.replace("bench.html" + location.search.replace(/[?&]bench(=[^&]*)?/, "?").replace(/\?$/, ""));
+
+const MAX_SPEED = 8; // px/frame the page lets the cue reach (the paper's shots use 2..6)
+const PULL_PER_SPEED = 4; // table pixels of pull-back per px/frame
+const FPS = 20;
+
+/** Everything the tests may read. */
+const state = (window.rpinState = {
+  ready: false,
+  mode: "simb",
+  backend: null,
+  backendPref: "auto",
+  cueBallPx: null,
+  lastPrediction: null,
+  lastTruth: null,
+  error: null,
+  scene: null,
+  phase: "loading",
+  predictions: 0,
+  draws: { truth: 0, prediction: 0 },
+  timings: {},
+  webgpu: null,
+});
+
+const S = {
+  info: null,
+  scene: null,
+  aim: [0, 0],
+  steps: 20,
+  preview: null, // latest live prediction while aiming
+  shot: null, // the struck shot: truth + prediction
+  frame: 0,
+  playing: false,
+  dragging: false,
+  pull: null,
+  modelColours: false,
+  times: [],
+};
+
+// ---------------------------------------------------------------------------------------------
+// Errors: every failure ends up in the banner.
+
+function showError(msg) {
+  const text = String(msg && msg.message ? msg.message : msg);
+  state.error = text;
+  $("error-text").textContent = text;
+  $("error").hidden = false;
+  setProgress(null);
+}
+$("error-reload").onclick = () => location.reload();
+$("error-dismiss").onclick = () => {
+  $("error").hidden = true;
+};
+window.addEventListener("error", (e) => showError(e.message || "script error"));
+window.addEventListener("unhandledrejection", (e) => showError(e.reason || "unhandled rejection"));
+
+function setProgress(p) {
+  const box = $("loading");
+  if (p === null) {
+    box.classList.add("done");
+    return;
+  }
+  box.classList.remove("done");
+  $("progress-bar").style.width = `${Math.round(p.frac * 100)}%`;
+  $("progress-text").textContent = p.text;
+}
+
+const loaded = { wasm: [0, 0], weights: [0, 0] };
+function onProgress(m) {
+  loaded[m.what] = [m.loaded, m.total || m.loaded];
+  const l = loaded.wasm[0] + loaded.weights[0];
+  const t = Math.max(loaded.wasm[1], 1) + Math.max(loaded.weights[1], 1);
+  const mb = (x) => (x / 1e6).toFixed(1);
+  setProgress({
+    frac: Math.min(1, l / t),
+    text: `Loading wasm ${mb(loaded.wasm[0])}/${mb(loaded.wasm[1])} MB, weights ${mb(loaded.weights[0])}/${mb(loaded.weights[1])} MB`,
+  });
+}
+
+const engine = new Engine({ onProgress, onFatal: showError });
+
+// ---------------------------------------------------------------------------------------------
+// URL hash: mode, scene and shot.
+
+function readHash() {
+  const h = new URLSearchParams(location.hash.slice(1));
+  const out = {};
+  if (h.get("mode")) out.mode = h.get("mode");
+  const balls = Number(h.get("balls"));
+  if (Number.isInteger(balls) && balls >= 3 && balls <= 6) out.balls = balls;
+  const seed = Number(h.get("seed"));
+  if (h.has("seed") && Number.isInteger(seed) && seed >= 0 && seed < 2 ** 32) out.seed = seed;
+  const steps = Number(h.get("steps"));
+  if ([20, 40, 60, 96].includes(steps)) out.steps = steps;
+  const v = (h.get("v") || "").split(",").map(Number);
+  if (v.length === 2 && v.every(Number.isFinite) && Math.hypot(v[0], v[1]) <= MAX_SPEED + 1e-6) out.v = v;
+  return out;
+}
+
+function writeHash(withShot) {
+  const h = new URLSearchParams();
+  h.set("mode", state.mode);
+  if (S.scene) {
+    h.set("balls", S.scene.balls);
+    h.set("seed", S.scene.seed);
+  }
+  h.set("steps", S.steps);
+  if (withShot) h.set("v", `${S.aim[0].toFixed(3)},${S.aim[1].toFixed(3)}`);
+  const url = `${location.pathname}${location.search}#${h}`;
+  if (url !== `${location.pathname}${location.search}${location.hash}`) history.replaceState(null, "", url);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Scene and shots.
+
+function flatPositions(scene) {
+  return scene.positions.flat();
+}
+
+function velocities() {
+  const v = new Array(S.scene.balls * 2).fill(0);
+  v[2 * S.scene.cue] = S.aim[0];
+  v[2 * S.scene.cue + 1] = S.aim[1];
+  return v;
+}
+
+async function newScene(balls, seed, v) {
+  const scene = await engine.call("scene", { balls, seed });
+  S.scene = scene;
+  state.scene = { balls, seed, positions: scene.positions, cue: scene.cue };
+  S.aim = v ? [...v] : [...scene.velocity];
+  S.shot = null;
+  S.preview = null;
+  S.frame = 0;
+  S.playing = false;
+  state.phase = "aim";
+  $("balls").value = String(balls);
+  buildLegend();
+  writeHash(false);
+  requestPreview();
+  redraw();
+}
+
+// Live predictions: at most one request in flight; the newest aim wins.
+let inflight = false;
+let wanted = null;
+let previewSeq = 0;
+function requestPreview() {
+  if (!S.scene) return;
+  wanted = { seq: ++previewSeq, aim: [...S.aim] };
+  pump();
+}
+async function pump() {
+  if (inflight || !wanted || engine.dead) return;
+  const req = wanted;
+  wanted = null;
+  inflight = true;
+  try {
+    const scene = S.scene;
+    const r = await engine.call("shot", {
+      positions: flatPositions(scene),
+      velocities: velocities(),
+      steps: S.steps,
+      backend: state.backend,
+    });
+    if (scene === S.scene && state.phase === "aim") {
+      S.preview = { ...r, aim: req.aim };
+      noteTiming(r);
+      redraw();
+    }
+  } catch (e) {
+    showError(e);
+  } finally {
+    inflight = false;
+    if (wanted) pump();
+  }
+}
+
+let shotSeq = 0;
+async function fire() {
+  if (!S.scene || engine.dead) return;
+  const speed = Math.hypot(S.aim[0], S.aim[1]);
+  if (speed < 0.05) return;
+  const seq = ++shotSeq;
+  wanted = null;
+  state.phase = "striking";
+  writeHash(true);
+  try {
+    const scene = S.scene;
+    const aim = [...S.aim];
+    const r = await engine.call("shot", {
+      positions: flatPositions(scene),
+      velocities: velocities(),
+      steps: S.steps,
+      backend: state.backend,
+    });
+    if (seq !== shotSeq || scene !== S.scene) return;
+    S.shot = { ...r, aim };
+    S.shot.errors = stepErrors(r);
+    noteTiming(r);
+    state.lastTruth = { aim, frames: r.k + r.steps, balls: r.balls, positions: Array.from(r.truth) };
+    const meanErr = S.shot.errors.reduce((a, b) => a + b, 0) / S.shot.errors.length;
+    $("stat-error").textContent = `${meanErr.toFixed(2)} px over ${r.steps} steps`;
+    $("stat-shot").textContent = `ball ${scene.cue + 1}, ${Math.hypot(aim[0], aim[1]).toFixed(2)} px/frame at ${angleDeg(aim)}°`;
+    state.phase = "shot";
+    S.frame = 0;
+    play(true);
+  } catch (e) {
+    showError(e);
+  }
+}
+
+function angleDeg(v) {
+  return ((Math.atan2(v[1], v[0]) * 180) / Math.PI).toFixed(0);
+}
+
+function stepErrors(r) {
+  const { truth, prediction, balls, k, steps } = r;
+  const out = [];
+  for (let j = 0; j < steps; j++) {
+    let s = 0;
+    for (let b = 0; b < balls; b++) {
+      const t = ((k + j) * balls + b) * 2;
+      const p = (j * balls + b) * 2;
+      s += Math.hypot(prediction[p] - truth[t], prediction[p + 1] - truth[t + 1]);
+    }
+    out.push(s / balls);
+  }
+  return out;
+}
+
+function noteTiming(r) {
+  state.predictions++;
+  state.lastPrediction = {
+    aim: [...S.aim],
+    backend: r.backend,
+    ms: r.ms,
+    steps: r.steps,
+    balls: r.balls,
+    positions: Array.from(r.prediction),
+  };
+  S.times.push(r.ms);
+  if (S.times.length > 30) S.times.shift();
+  $("stat-time").textContent = `${r.ms.toFixed(1)} ms (median ${median(S.times).toFixed(1)} ms, encode 4 + ${r.steps} steps)`;
+  drawInputs(r.inputs);
+}
+
+function resetShot() {
+  if (!S.scene) return;
+  shotSeq++;
+  S.shot = null;
+  S.playing = false;
+  S.frame = 0;
+  state.phase = "aim";
+  S.aim = [...S.scene.velocity];
+  writeHash(false);
+  requestPreview();
+  redraw();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Playback.
+
+let lastTick = 0;
+function play(fromStart) {
+  if (!S.shot) return;
+  const last = S.shot.k + S.shot.steps - 1;
+  if (fromStart || S.frame >= last) S.frame = 0;
+  S.playing = true;
+  lastTick = performance.now();
+  $("play").textContent = "❚❚";
+  $("play").setAttribute("aria-label", "Pause");
+  requestAnimationFrame(tick);
+}
+function pause() {
+  S.playing = false;
+  $("play").textContent = "▶";
+  $("play").setAttribute("aria-label", "Play");
+}
+function tick(now) {
+  if (!S.playing || !S.shot) return;
+  const last = S.shot.k + S.shot.steps - 1;
+  if (now - lastTick >= 1000 / FPS) {
+    lastTick = now;
+    S.frame = Math.min(last, S.frame + 1);
+    redraw();
+    if (S.frame >= last) {
+      pause();
+      return;
+    }
+  }
+  requestAnimationFrame(tick);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Drawing.
+
+let drawQueued = false;
+function redraw() {
+  if (drawQueued) return;
+  drawQueued = true;
+  requestAnimationFrame(() => {
+    drawQueued = false;
+    try {
+      drawTable();
+    } catch (e) {
+      showError(e);
+    }
+  });
+}
+
+function drawTable() {
+  const canvas = $("table");
+  const { ctx, w } = D.fit(canvas);
+  const sc = S.scene;
+  const s = w / (sc ? sc.width : 64);
+  D.table(ctx, w);
+  if (!sc) return;
+  const n = sc.balls;
+  const col = (k) => D.ballCss(sc, k, S.modelColours);
+  const r = sc.radius;
+  const scrub = $("scrub");
+  if (S.shot && state.phase === "shot") {
+    const { truth, prediction, k } = S.shot;
+    const f = S.frame;
+    const start = truth.subarray((k - 1) * n * 2, k * n * 2);
+    for (let b = 0; b < n; b++) D.truthPath(ctx, truth, n, b, f, s, col(b));
+    if (f >= k) for (let b = 0; b < n; b++) D.predPath(ctx, start, prediction, n, b, f - k, s, col(b));
+    state.draws.truth++;
+    if (f >= k) state.draws.prediction++;
+    for (let b = 0; b < n; b++) {
+      const x = truth[(f * n + b) * 2];
+      const y = truth[(f * n + b) * 2 + 1];
+      D.ball(ctx, x, y, r[b], s, col(b), String(b + 1), { cue: b === sc.cue && f === 0 });
+    }
+    if (f >= k) {
+      const j = f - k;
+      for (let b = 0; b < n; b++) D.ghost(ctx, prediction[(j * n + b) * 2], prediction[(j * n + b) * 2 + 1], r[b], s, col(b), String(b + 1));
+    }
+    scrub.max = String(k + S.shot.steps - 1);
+    scrub.value = String(f);
+    $("frame-label").textContent = f < k ? `frame ${f} (input)` : `frame ${f}, step ${f - k + 1}`;
+    D.errorChart($("errors"), S.shot.errors, f, k);
+  } else {
+    // Aiming: the table at rest, the aim, and the newest live prediction.
+    const p = S.preview;
+    if (p && p.prediction) {
+      const { truth, prediction, k, steps } = p;
+      const start = truth.subarray((k - 1) * n * 2, k * n * 2);
+      for (let b = 0; b < n; b++) D.truthPath(ctx, truth, n, b, k - 1, s, "rgba(255,255,255,0.35)");
+      for (let b = 0; b < n; b++) D.predPath(ctx, start, prediction, n, b, steps - 1, s, col(b));
+      state.draws.prediction++;
+    }
+    for (let b = 0; b < n; b++) D.ball(ctx, sc.positions[b][0], sc.positions[b][1], r[b], s, col(b), String(b + 1), { cue: b === sc.cue });
+    D.aim(ctx, sc.positions[sc.cue], S.aim, MAX_SPEED, S.pull, s, S.dragging);
+    scrub.max = "0";
+    scrub.value = "0";
+    $("frame-label").textContent = "aiming";
+    D.errorChart($("errors"), null, 0, 0);
+  }
+  updateCuePx();
+}
+
+function updateCuePx() {
+  const sc = S.scene;
+  if (!sc) return;
+  const rect = $("table").getBoundingClientRect();
+  const c = sc.positions[sc.cue];
+  state.cueBallPx = { x: (c[0] / sc.width) * rect.width, y: (c[1] / sc.height) * rect.height };
+}
+
+function drawInputs(inputs) {
+  if (!inputs || !inputs.length) return;
+  const canvas = $("inputs");
+  const { ctx, w, h } = D.fit(canvas);
+  ctx.clearRect(0, 0, w, h);
+  const gap = 6;
+  const size = Math.min((w - gap * (inputs.length - 1)) / inputs.length, h - 14);
+  ctx.imageSmoothingEnabled = false;
+  const tmp = new OffscreenCanvas(64, 64);
+  const tctx = tmp.getContext("2d");
+  inputs.forEach((img, t) => {
+    tctx.putImageData(new ImageData(new Uint8ClampedArray(img), 64, 64), 0, 0);
+    const x = t * (size + gap);
+    ctx.drawImage(tmp, x, 0, size, size);
+    ctx.strokeStyle = "#323743";
+    ctx.strokeRect(x + 0.5, 0.5, size - 1, size - 1);
+    ctx.fillStyle = "#9aa0ad";
+    ctx.font = "11px system-ui, sans-serif";
+    ctx.fillText(`t=${t}`, x + 2, size + 11);
+  });
+}
+
+function buildLegend() {
+  const box = $("legend");
+  box.textContent = "";
+  const sc = S.scene;
+  if (!sc) return;
+  const add = (label, colour, k, predicted) => {
+    const span = document.createElement("span");
+    span.className = "key";
+    const c = document.createElement("canvas");
+    span.append(c, document.createTextNode(label));
+    box.append(span);
+    requestAnimationFrame(() => D.swatch(c, colour, k, predicted));
+  };
+  add("true path", "#e8e9ed", 0, false);
+  add("predicted (dashed)", "#e8e9ed", 0, true);
+  for (let b = 0; b < sc.balls; b++) add(`ball ${b + 1}${b === sc.cue ? " (cue)" : ""}`, D.ballCss(sc, b, S.modelColours), b, true);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Input: pointer (mouse, touch, pen) and keyboard.
+
+function tablePoint(ev) {
+  const rect = $("table").getBoundingClientRect();
+  return [((ev.clientX - rect.left) / rect.width) * S.scene.width, ((ev.clientY - rect.top) / rect.height) * S.scene.height];
+}
+
+function aimFromPull(pt) {
+  const c = S.scene.positions[S.scene.cue];
+  const dx = c[0] - pt[0];
+  const dy = c[1] - pt[1];
+  const d = Math.hypot(dx, dy);
+  const speed = Math.min(MAX_SPEED, d / PULL_PER_SPEED);
+  S.aim = d < 1e-6 ? [0, 0] : [(dx / d) * speed, (dy / d) * speed];
+}
+
+function backToAim() {
+  if (state.phase !== "aim") {
+    shotSeq++;
+    pause();
+    S.shot = null;
+    state.phase = "aim";
+  }
+}
+
+const canvas = $("table");
+canvas.addEventListener("pointerdown", (ev) => {
+  if (!state.ready || !S.scene) return;
+  ev.preventDefault();
+  canvas.focus({ preventScroll: true });
+  canvas.setPointerCapture(ev.pointerId);
+  backToAim();
+  S.dragging = true;
+  S.pull = tablePoint(ev);
+  aimFromPull(S.pull);
+  $("hint").classList.add("gone");
+  requestPreview();
+  redraw();
+});
+canvas.addEventListener("pointermove", (ev) => {
+  if (!S.dragging) return;
+  S.pull = tablePoint(ev);
+  aimFromPull(S.pull);
+  requestPreview();
+  redraw();
+});
+canvas.addEventListener("pointerup", (ev) => {
+  if (!S.dragging) return;
+  S.dragging = false;
+  S.pull = null;
+  if (canvas.hasPointerCapture(ev.pointerId)) canvas.releasePointerCapture(ev.pointerId);
+  fire();
+  redraw();
+});
+canvas.addEventListener("pointercancel", () => {
+  S.dragging = false;
+  S.pull = null;
+  redraw();
+});
+
+document.addEventListener("keydown", (ev) => {
+  if (!state.ready || !S.scene || state.mode !== "simb") return;
+  const tag = ev.target && ev.target.tagName;
+  if (["INPUT", "SELECT", "TEXTAREA", "BUTTON"].includes(tag) && ev.target !== canvas) return;
+  const speed = Math.hypot(S.aim[0], S.aim[1]);
+  let ang = Math.atan2(S.aim[1], S.aim[0]);
+  let sp = speed;
+  const step = ev.shiftKey ? Math.PI / 180 : (5 * Math.PI) / 180;
+  switch (ev.key) {
+    case "ArrowLeft":
+      ang -= step;
+      break;
+    case "ArrowRight":
+      ang += step;
+      break;
+    case "ArrowUp":
+      sp = Math.min(MAX_SPEED, sp + (ev.shiftKey ? 0.05 : 0.25));
+      break;
+    case "ArrowDown":
+      sp = Math.max(0, sp - (ev.shiftKey ? 0.05 : 0.25));
+      break;
+    case "Enter":
+    case " ":
+      ev.preventDefault();
+      fire();
+      return;
+    case "r":
+    case "R":
+      ev.preventDefault();
+      resetShot();
+      return;
+    default:
+      return;
+  }
+  ev.preventDefault();
+  if (speed < 1e-6 && sp < 1e-6) sp = 3;
+  backToAim();
+  S.aim = [Math.cos(ang) * sp, Math.sin(ang) * sp];
+  $("hint").classList.add("gone");
+  requestPreview();
+  redraw();
+});
+
+// ---------------------------------------------------------------------------------------------
+// Controls.
+
+$("balls").onchange = () => newScene(Number($("balls").value), S.scene ? S.scene.seed : 0).catch(showError);
+$("steps").onchange = () => {
+  S.steps = Number($("steps").value);
+  if (state.phase === "shot") fire();
+  else {
+    writeHash(false);
+    requestPreview();
+  }
+};
+$("new-table").onclick = () => newScene(Number($("balls").value), (Math.random() * 2 ** 32) >>> 0).catch(showError);
+$("replay").onclick = () => (S.shot ? play(true) : fire());
+$("reset").onclick = resetShot;
+$("play").onclick = () => {
+  if (!S.shot) return fire();
+  if (S.playing) pause();
+  else play(false);
+};
+$("scrub").oninput = () => {
+  if (!S.shot) return;
+  pause();
+  S.frame = Number($("scrub").value);
+  redraw();
+};
+$("share").onclick = async () => {
+  writeHash(Boolean(S.shot));
+  try {
+    await navigator.clipboard.writeText(location.href);
+    $("share").textContent = "Link copied";
+  } catch {
+    $("share").textContent = "Link is in the address bar";
+  }
+  setTimeout(() => ($("share").textContent = "Copy link"), 1800);
+};
+$("model-colours").onchange = () => {
+  S.modelColours = $("model-colours").checked;
+  buildLegend();
+  redraw();
+};
+$("backend").onchange = () => chooseBackend($("backend").value).catch(showError);
+window.addEventListener("hashchange", () => applyHash().catch(showError));
+new ResizeObserver(() => {
+  redraw();
+  if (S.preview || S.shot) drawInputs((S.shot || S.preview).inputs);
+}).observe(canvas);
+
+for (const tab of document.querySelectorAll(".tabs button")) {
+  tab.onclick = () => setMode(tab.dataset.mode);
+}
+
+function setMode(mode) {
+  if (mode === "phyre" && !(S.info && S.info.hasPhyre)) return;
+  state.mode = mode;
+  for (const tab of document.querySelectorAll(".tabs button")) tab.setAttribute("aria-selected", String(tab.dataset.mode === mode));
+  $("mode-simb").hidden = mode !== "simb";
+  $("mode-phyre").hidden = mode !== "phyre";
+  writeHash(Boolean(S.shot));
+  redraw();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Backends: the CPU model loads first; WebGPU is tried in the background.
+
+const backendInfo = { cpu: { ok: true }, webgpu: null };
+
+function showBackend() {
+  const b = state.backend;
+  let text = b === "webgpu" ? "WebGPU" : "CPU (wasm";
+  if (b === "cpu") text += S.info && S.info.simd ? " SIMD128)" : ")";
+  const a = backendInfo.webgpu && backendInfo.webgpu.adapter;
+  if (b === "webgpu" && a) text += ` on ${a.description || a.vendor || "an adapter"}${a.fallback ? " (software)" : ""}`;
+  $("stat-backend").textContent = text;
+  state.backendPref = $("backend").value;
+}
+
+async function tryWebgpu() {
+  if (backendInfo.webgpu) return backendInfo.webgpu;
+  let info;
+  try {
+    const r = await engine.call("webgpu");
+    const warm = await engine.call("bench", { backend: "webgpu", n: 3, warm: 1 });
+    info = { ok: true, adapter: r.adapter, ms: warm.median_ms };
+  } catch (e) {
+    info = { ok: false, why: e.message };
+  }
+  backendInfo.webgpu = info;
+  state.webgpu = info;
+  return info;
+}
+
+async function chooseBackend(pref) {
+  state.backendPref = pref;
+  const note = $("backend-note");
+  if (pref === "cpu") {
+    state.backend = "cpu";
+  } else {
+    note.textContent = "Starting WebGPU…";
+    const g = await tryWebgpu();
+    if (!g.ok) {
+      state.backend = "cpu";
+      note.textContent = `WebGPU is not available here (${g.why}); using the CPU.`;
+      if (pref === "webgpu") showError(`WebGPU backend unavailable: ${g.why}. The CPU backend is used instead.`);
+    } else if (pref === "webgpu") {
+      state.backend = "webgpu";
+      note.textContent = `WebGPU: ${g.ms.toFixed(1)} ms per prediction.`;
+    } else {
+      const cpu = backendInfo.cpu.ms ?? (await engine.call("bench", { backend: "cpu", n: 3, warm: 1 })).median_ms;
+      backendInfo.cpu.ms = cpu;
+      state.backend = g.ms < cpu ? "webgpu" : "cpu";
+      note.textContent = `Auto picked the faster: CPU ${cpu.toFixed(1)} ms, WebGPU ${g.ms.toFixed(1)} ms${g.adapter.fallback ? " (software adapter)" : ""}.`;
+    }
+  }
+  showBackend();
+  if (state.phase === "shot") fire();
+  else requestPreview();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Start.
+
+async function applyHash() {
+  const h = readHash();
+  if (h.steps) {
+    S.steps = h.steps;
+    $("steps").value = String(h.steps);
+  }
+  const balls = h.balls || (S.scene ? S.scene.balls : 3);
+  const seed = h.seed ?? (S.scene ? S.scene.seed : (Math.random() * 2 ** 32) >>> 0);
+  const same = S.scene && S.scene.balls === balls && S.scene.seed === seed;
+  const sameShot = same && h.v && S.shot && S.shot.aim[0].toFixed(3) === h.v[0].toFixed(3) && S.shot.aim[1].toFixed(3) === h.v[1].toFixed(3);
+  if (sameShot) return;
+  if (!same) await newScene(balls, seed, h.v);
+  if (h.v) {
+    S.aim = [...h.v];
+    await fire();
+  }
+  if (h.mode && h.mode !== state.mode) setMode(h.mode);
+}
+
+async function main() {
+  const t0 = performance.now();
+  setProgress({ frac: 0, text: "Starting the compute worker…" });
+  const weightsUrl = params.get("weights") || "./weights/simb.safetensors";
+  const info = await engine.call("init", { weightsUrl, presetName: "simb" });
+  S.info = info;
+  state.timings.initMs = performance.now() - t0;
+  state.backend = "cpu";
+  setProgress(null);
+  $("stat-model").textContent = `${info.config.name}, k=${info.historyFrames}, ${(info.weightsBytes / 1e6).toFixed(1)} MB weights`;
+  $("footer-info").textContent = `rpin ${info.version} · wasm ${(info.wasmBytes / 1e6).toFixed(2)} MB · SIMD128 ${info.simd ? "on" : "off"}`;
+  const phyreTab = $("tab-phyre");
+  phyreTab.disabled = !info.hasPhyre;
+  phyreTab.title = info.hasPhyre ? "" : "The PHYRE sandbox is not part of this build yet";
+  const pref = ["cpu", "webgpu", "auto"].includes(params.get("backend")) ? params.get("backend") : "auto";
+  $("backend").value = pref;
+  showBackend();
+  await applyHash();
+  if (!S.scene) await newScene(3, (Math.random() * 2 ** 32) >>> 0);
+  state.ready = true;
+  state.timings.readyMs = performance.now() - t0;
+  state.timings.sinceNavigationMs = performance.now();
+  if (pref !== "cpu") await chooseBackend(pref);
+  else $("backend-note").textContent = "CPU chosen in the URL.";
+}
+
+main().catch(showError);

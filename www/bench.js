@@ -1,0 +1,74 @@
+// Benchmark: 50 SimB (and 20 PHYRE, when available) predictions per backend; medians in
+// window.rpinBench = {simb_ms, phyre_ms, backend, backends: {cpu: {...}, webgpu: {...}}, ...}.
+import { Engine } from "./client.js";
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+const status = (t) => ($("status").textContent = t);
+
+function row(backend, model, r) {
+  const tr = document.createElement("tr");
+  for (const v of [backend, model, r.n, `${r.median_ms.toFixed(1)} ms`, `${r.min_ms.toFixed(1)} ms`, `${r.max_ms.toFixed(1)} ms`]) {
+    const td = document.createElement("td");
+    td.textContent = String(v);
+    tr.append(td);
+  }
+  $("results").tBodies[0].append(tr);
+}
+
+async function main() {
+  const out = { done: false, simb_ms: null, phyre_ms: null, backend: null, backends: {}, errors: {} };
+  window.rpinBench = out;
+  const engine = new Engine({
+    onProgress: (m) => status(`loading ${m.what}: ${(m.loaded / 1e6).toFixed(1)} MB`),
+    onFatal: (m) => fail(m),
+  });
+  const info = await engine.call("init", { weightsUrl: params.get("weights") || "./weights/simb.safetensors", presetName: "simb" });
+  Object.assign(out, { version: info.version, simd: info.simd, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
+  const n = Number(params.get("n")) || 50;
+  const backends = ["cpu"];
+  if (params.get("backend") !== "cpu") {
+    try {
+      status("starting WebGPU…");
+      const g = await engine.call("webgpu");
+      out.webgpu_adapter = g.adapter;
+      backends.push("webgpu");
+    } catch (e) {
+      out.errors.webgpu = e.message;
+    }
+  }
+  for (const b of backends) {
+    status(`SimB on ${b}: ${n} predictions…`);
+    const r = await engine.call("bench", { backend: b, n, warm: 3, steps: 20, balls: 3 });
+    out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3 } };
+    row(b, "SimB", r);
+    if (info.hasPhyre) {
+      try {
+        status(`PHYRE on ${b}: 20 predictions…`);
+        const p = await engine.call("benchPhyre", { backend: b, n: 20, warm: 2 });
+        out.backends[b].phyre_ms = p.median_ms;
+        out.backends[b].phyre = { n: p.n, min_ms: p.min_ms, max_ms: p.max_ms };
+        row(b, "PHYRE", p);
+      } catch (e) {
+        out.errors[`phyre_${b}`] = e.message;
+      }
+    }
+  }
+  const best = Object.entries(out.backends).sort((a, b) => a[1].simb_ms - b[1].simb_ms)[0];
+  out.backend = best[0];
+  out.simb_ms = best[1].simb_ms;
+  out.phyre_ms = best[1].phyre_ms ?? null;
+  out.done = true;
+  $("json").textContent = JSON.stringify(out, null, 2);
+  status(`done: fastest backend ${out.backend}, SimB ${out.simb_ms.toFixed(1)} ms${out.phyre_ms ? `, PHYRE ${out.phyre_ms.toFixed(1)} ms` : ""}`);
+}
+
+function fail(e) {
+  const msg = e && e.message ? e.message : String(e);
+  if (window.rpinBench) window.rpinBench.error = msg;
+  $("error").textContent = msg;
+  $("error").hidden = false;
+  status("failed");
+}
+
+main().catch(fail);
