@@ -89,6 +89,7 @@ pub struct Report {
     pub lines: Vec<String>,
     pub max_diff: f32,
     pub failed: bool,
+    pub tolerance: f32,
 }
 
 impl Report {
@@ -117,7 +118,7 @@ impl Report {
         self.lines
             .push(format!("{name:<22} {shape:?} max_abs_diff {d:.3e}"));
         self.max_diff = self.max_diff.max(d);
-        if d > TOLERANCE {
+        if d > self.tolerance {
             self.failed = true;
         }
     }
@@ -128,15 +129,19 @@ impl Report {
         self.lines.push(format!(
             "{name:<22} ours {ours:.7} fixture {theirs:.7} abs_diff {d:.3e}"
         ));
-        if rel.is_nan() || rel > TOLERANCE {
+        if rel.is_nan() || rel > self.tolerance {
             self.failed = true;
         }
         self.max_diff = self.max_diff.max(rel);
     }
 }
 
-/// Runs every weights file of the fixture in `dir`.
+/// Runs every weights file of the fixture in `dir` at the official tolerance.
 pub fn run(dir: &Path, device: &Device) -> Result<Report, String> {
+    run_with_tolerance(dir, device, TOLERANCE)
+}
+
+pub fn run_with_tolerance(dir: &Path, device: &Device, tolerance: f32) -> Result<Report, String> {
     let read =
         |f: &str| std::fs::read(dir.join(f)).map_err(|e| format!("{}: {e}", dir.join(f).display()));
     let cfg_json: serde_json::Value =
@@ -151,6 +156,7 @@ pub fn run(dir: &Path, device: &Device) -> Result<Report, String> {
         lines: Vec::new(),
         max_diff: 0.0,
         failed: false,
+        tolerance,
     };
     let mut any = false;
     for file in ["checkpoint.pth", "weights.safetensors"] {

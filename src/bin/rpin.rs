@@ -37,7 +37,16 @@ enum Cmd {
     #[command(subcommand)]
     Model(ModelCmd),
     /// Check the port against an official parity fixture folder.
-    Parity { dir: PathBuf },
+    Parity {
+        dir: PathBuf,
+        /// cpu (burn-flex) or wgpu (needs the `wgpu` feature; lavapipe gives a CPU Vulkan
+        /// adapter where no GPU is present).
+        #[arg(long, default_value = "cpu")]
+        backend: String,
+        /// Tolerance (1e-4 on the CPU; GPU kernels sum in other orders).
+        #[arg(long, default_value_t = 1e-4)]
+        tolerance: f32,
+    },
     /// Plan with the model (SimB: Target State and Hitting).
     Plan {
         #[arg(long, default_value = "simb")]
@@ -272,8 +281,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 rpin::plan::plan_simb(&model, tasks, seed, &device)?.table()
             );
         }
-        Cmd::Parity { dir } => {
-            let r = rpin::parity::run(&dir, &device)?;
+        Cmd::Parity {
+            dir,
+            backend,
+            tolerance,
+        } => {
+            let device = backend_device(&backend)?;
+            let r = rpin::parity::run_with_tolerance(&dir, &device, tolerance)?;
             for l in &r.lines {
                 println!("{l}");
             }
@@ -284,6 +298,17 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn backend_device(name: &str) -> Result<Device, String> {
+    match name {
+        "cpu" | "flex" => Ok(Device::flex()),
+        #[cfg(feature = "wgpu")]
+        "wgpu" => Ok(Device::wgpu(Default::default())),
+        #[cfg(not(feature = "wgpu"))]
+        "wgpu" => Err("this build has no wgpu backend: rebuild with --features wgpu".into()),
+        other => Err(format!("unknown backend '{other}' (cpu or wgpu)")),
+    }
 }
 
 fn load_weights(path: &Path, expect: &RpinConfig, device: &Device) -> Result<Rpin, String> {
