@@ -297,7 +297,9 @@ async fn webgpu_device() -> Result<Device, JsValue> {
         .and_then(|n| js_sys::Reflect::get(&n, &"gpu".into()).ok())
         .filter(|g| g.is_object());
     if gpu.is_none() {
-        return Err(err("this browser offers no WebGPU (navigator.gpu is missing)"));
+        return Err(err(
+            "this browser offers no WebGPU (navigator.gpu is missing)",
+        ));
     }
     let device = Device::wgpu_options()
         .init_async()
@@ -375,7 +377,7 @@ impl Model {
                 .map_err(|e| err(format!("reading the prediction failed: {e:?}")))?;
             let v = data
                 .convert::<f32>()
-                .into_vec::<f32>()
+                .try_into_vec::<f32>()
                 .map_err(|e| err(format!("prediction has an unexpected type: {e:?}")))?;
             let mut out = Vec::with_capacity(v.len() / 2);
             for b in v.chunks_exact(4) {

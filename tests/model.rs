@@ -16,11 +16,16 @@ fn fixture() -> PathBuf {
 }
 
 fn shared(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/parity").join(name);
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/parity")
+        .join(name);
     if p.join("config.json").exists() {
         Some(p)
     } else {
-        eprintln!("NOTE: {} is not present; skipping that fixture", p.display());
+        eprintln!(
+            "NOTE: {} is not present; skipping that fixture",
+            p.display()
+        );
         None
     }
 }
@@ -56,7 +61,11 @@ fn phyre_parity_fixtures_match_when_present() {
 #[test]
 fn parameter_counts_equal_the_official_ones() {
     let d = Device::flex();
-    for (name, want) in [("simb", 1_208_996), ("phyre", 10_158_653), ("phyre-plan", 16_976_702)] {
+    for (name, want) in [
+        ("simb", 1_208_996),
+        ("phyre", 10_158_653),
+        ("phyre-plan", 16_976_702),
+    ] {
         let mut m = Rpin::new(&RpinConfig::preset(name).unwrap(), 0, &d).unwrap();
         let (p, _) = param_count(&mut m);
         eprintln!("{name}: {p} parameters");
@@ -82,8 +91,16 @@ fn renamed_tensor_is_named_as_missing_and_unexpected() {
     t.insert("bbox_decoder.weights".into(), v);
     let mut m = Rpin::new(&RpinConfig::simb(), 0, &Device::flex()).unwrap();
     let p = mismatch(load_into(&mut m, t).unwrap_err());
-    assert!(p.iter().any(|s| s.contains("missing tensor bbox_decoder.weight ") && s.contains("[4, 576]")), "{p:?}");
-    assert!(p.iter().any(|s| s.contains("unexpected tensor bbox_decoder.weights")), "{p:?}");
+    assert!(
+        p.iter()
+            .any(|s| s.contains("missing tensor bbox_decoder.weight ") && s.contains("[4, 576]")),
+        "{p:?}"
+    );
+    assert!(
+        p.iter()
+            .any(|s| s.contains("unexpected tensor bbox_decoder.weights")),
+        "{p:?}"
+    );
 }
 
 #[test]
@@ -95,7 +112,10 @@ fn wrong_shape_names_expected_and_found() {
     let mut m = Rpin::new(&RpinConfig::simb(), 0, &Device::flex()).unwrap();
     let p = mismatch(load_into(&mut m, t).unwrap_err());
     assert_eq!(p.len(), 1, "{p:?}");
-    assert!(p[0].contains("predictor.0.weight has shape [64, 128, 1, 1], expected [64, 256, 1, 1]"), "{p:?}");
+    assert!(
+        p[0].contains("predictor.0.weight has shape [64, 128, 1, 1], expected [64, 256, 1, 1]"),
+        "{p:?}"
+    );
 }
 
 #[test]
@@ -104,8 +124,12 @@ fn wrong_architecture_is_rejected_with_every_problem() {
     let mut m = Rpin::new(&RpinConfig::phyre(), 0, &Device::flex()).unwrap();
     let p = mismatch(load_into(&mut m, simb_tensors()).unwrap_err());
     assert!(p.len() > 100, "{} problems", p.len());
-    assert!(p.iter().any(|s| s.contains("missing tensor mask_decoder.0.weight")));
-    assert!(p.iter().any(|s| s.contains("backbone.conv1.weight has shape [16, 3, 7, 7], expected [64, 3, 7, 7]")));
+    assert!(p
+        .iter()
+        .any(|s| s.contains("missing tensor mask_decoder.0.weight")));
+    assert!(p.iter().any(
+        |s| s.contains("backbone.conv1.weight has shape [16, 3, 7, 7], expected [64, 3, 7, 7]")
+    ));
     assert!(p.iter().any(|s| s.contains("unexpected tensor graph.3.")));
 }
 
@@ -156,7 +180,8 @@ fn own_format_round_trips_and_refuses_the_wrong_config() {
     // An official state_dict (no config inside) needs the caller's config.
     let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
     assert!(load_bytes(&official, None, &d).is_err());
-    load_bytes(&official, Some(&RpinConfig::simb()), &d).expect("official state_dict with a config");
+    load_bytes(&official, Some(&RpinConfig::simb()), &d)
+        .expect("official state_dict with a config");
     // An rpin file whose stored config is corrupt.
     let (tensors, mut meta) = read_safetensors(&bytes).unwrap();
     meta.insert("rpin_config".into(), "{not json".into());
@@ -173,9 +198,15 @@ fn forward_rejects_bad_inputs_with_errors() {
     let m = Rpin::new(&cfg, 0, &d).unwrap();
     let mut b = rpin::bench::dummy_batch(&cfg, 1, &d);
     b.rois[0][1] = f32::NAN;
-    let e = m.forward(&b, 5, false, None).err().expect("NaN RoI must fail");
+    let e = m
+        .forward(&b, 5, false, None)
+        .err()
+        .expect("NaN RoI must fail");
     assert!(e.contains("not finite"), "{e}");
     let b = rpin::bench::dummy_batch(&RpinConfig::phyre_small(), 1, &d);
-    let e = m.forward(&b, 5, false, None).err().expect("wrong history length must fail");
+    let e = m
+        .forward(&b, 5, false, None)
+        .err()
+        .expect("wrong history length must fail");
     assert!(e.contains("history frames"), "{e}");
 }

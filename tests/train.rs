@@ -28,9 +28,27 @@ fn sigint_then_resume_loses_no_finished_step() {
     let args = |resume: bool| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_train"));
         c.args([
-            "--config", "simb-small", "--steps", "8", "--batch", "2", "--train-videos", "4",
-            "--val-videos", "2", "--pred-size-train", "4", "--checkpoint-secs", "0",
-            "--log-every", "1", "--eval-every", "0", "--no-progress", "--threads", "1",
+            "--config",
+            "simb-small",
+            "--steps",
+            "8",
+            "--batch",
+            "2",
+            "--train-videos",
+            "4",
+            "--val-videos",
+            "2",
+            "--pred-size-train",
+            "4",
+            "--checkpoint-secs",
+            "0",
+            "--log-every",
+            "1",
+            "--eval-every",
+            "0",
+            "--no-progress",
+            "--threads",
+            "1",
             "--out",
         ])
         .arg(&out)
@@ -45,17 +63,26 @@ fn sigint_then_resume_loses_no_finished_step() {
     let log = out.join("log.jsonl");
     let t0 = Instant::now();
     while last_step(&log) < 3 {
-        assert!(t0.elapsed() < Duration::from_secs(300), "training made no progress");
+        assert!(
+            t0.elapsed() < Duration::from_secs(300),
+            "training made no progress"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
     // SIGINT, as Ctrl-C sends it.
-    let ok = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let ok = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
     assert!(ok.success());
     let status = child.wait().unwrap();
     let saved = checkpoint_step(&out.join("checkpoint.safetensors"));
     let logged = last_step(&log);
     eprintln!("interrupted: exit {status:?}, checkpoint at step {saved}, log at step {logged}");
-    assert!(saved >= 3 && saved >= logged, "checkpoint {saved} behind finished step {logged}");
+    assert!(
+        saved >= 3 && saved >= logged,
+        "checkpoint {saved} behind finished step {logged}"
+    );
     assert!(saved < 8 || status.success());
 
     let status = args(true).status().unwrap();
@@ -70,7 +97,11 @@ fn sigint_then_resume_loses_no_finished_step() {
         .filter_map(|v| v["step"].as_u64())
         .collect();
     let after: Vec<u64> = steps.iter().copied().filter(|&s| s > saved).collect();
-    assert_eq!(after, ((saved + 1)..=8).collect::<Vec<_>>(), "log {steps:?}");
+    assert_eq!(
+        after,
+        ((saved + 1)..=8).collect::<Vec<_>>(),
+        "log {steps:?}"
+    );
     assert!(out.join("model.safetensors").exists());
     let _ = std::fs::remove_dir_all(&out);
 }

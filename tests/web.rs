@@ -75,7 +75,12 @@ mod wasm {
             .as_array()
             .unwrap()
             .iter()
-            .flat_map(|p| p.as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32))
+            .flat_map(|p| {
+                p.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap() as f32)
+            })
             .collect();
         let cue = s["cue"].as_u64().unwrap() as usize;
         let mut vel = vec![0f32; 2 * balls];
@@ -88,7 +93,12 @@ mod wasm {
     #[wasm_bindgen_test]
     fn simb_determinism_matches_native() {
         let v = generate(&SimbConfig::paper(), 0).unwrap();
-        assert_eq!(trajectory_hash(&v), SIMB_SEED0_HASH, "wasm hash {:#018x}", trajectory_hash(&v));
+        assert_eq!(
+            trajectory_hash(&v),
+            SIMB_SEED0_HASH,
+            "wasm hash {:#018x}",
+            trajectory_hash(&v)
+        );
         assert_eq!(
             web::simb_trajectory_hash(3, 0).unwrap(),
             format!("{SIMB_SEED0_HASH:016x}")
@@ -113,14 +123,22 @@ mod wasm {
         let out = model
             .forward(&batch, cfg.pred_size_test, false, None)
             .unwrap();
-        let ours = out.boxes.into_data().convert::<f32>().into_vec::<f32>().unwrap();
+        let ours = out
+            .boxes
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap();
         let (oshape, theirs) = io("out_boxes");
         assert_eq!(ours.len(), theirs.len(), "out_boxes {oshape:?}");
         let max = ours
             .iter()
             .zip(&theirs)
             .map(|(a, b)| (a - b).abs())
-            .fold(0f32, |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) });
+            .fold(
+                0f32,
+                |m, d| if d.is_nan() { f32::INFINITY } else { m.max(d) },
+            );
         assert!(max <= 1e-4, "out_boxes max abs diff {max:e} > 1e-4");
     }
 
@@ -132,11 +150,15 @@ mod wasm {
         assert_eq!(k, 4);
         for balls in [3usize, 6] {
             let (history, _) = scene_history(balls, 7, k);
-            let p = resolve(model.predict_simb(&history, balls, 20)).await.unwrap();
+            let p = resolve(model.predict_simb(&history, balls, 20))
+                .await
+                .unwrap();
             assert_eq!(p.len(), 20 * balls * 2);
             assert!(p.iter().all(|x| x.is_finite()));
             // Same input, same output.
-            let q = resolve(model.predict_simb(&history, balls, 20)).await.unwrap();
+            let q = resolve(model.predict_simb(&history, balls, 20))
+                .await
+                .unwrap();
             assert_eq!(p, q);
         }
     }
@@ -162,9 +184,15 @@ mod wasm {
         let e = Model::load_cpu(&bad, "simb").err().map(message).unwrap();
         assert!(e.contains("NaN") || e.contains("infinite"), "{e}");
         // A known preset of another architecture is refused.
-        let e = Model::load_cpu(WEIGHTS, "phyre").err().map(message).unwrap();
+        let e = Model::load_cpu(WEIGHTS, "phyre")
+            .err()
+            .map(message)
+            .unwrap();
         assert!(!e.is_empty());
-        let e = Model::load_cpu(WEIGHTS, "no-such-model").err().map(message).unwrap();
+        let e = Model::load_cpu(WEIGHTS, "no-such-model")
+            .err()
+            .map(message)
+            .unwrap();
         assert!(e.contains("unknown config"), "{e}");
     }
 
@@ -190,9 +218,16 @@ mod wasm {
             assert!(r.is_err(), "{what}: predicted");
         }
         // The simulator's checks come back as errors too.
-        assert!(web::simb_simulate(&[f32::NAN, 1.0, 10.0, 10.0, 20.0, 20.0], &[0.0; 6], 10).is_err());
+        assert!(
+            web::simb_simulate(&[f32::NAN, 1.0, 10.0, 10.0, 20.0, 20.0], &[0.0; 6], 10).is_err()
+        );
         assert!(web::simb_simulate(&[10.0, 10.0, 10.5, 10.0, 30.0, 30.0], &[0.0; 6], 10).is_err());
-        assert!(web::simb_simulate(&[10.0, 10.0, 20.0, 20.0, 30.0, 30.0], &[1e9, 0.0, 0.0, 0.0, 0.0, 0.0], 10).is_err());
+        assert!(web::simb_simulate(
+            &[10.0, 10.0, 20.0, 20.0, 30.0, 30.0],
+            &[1e9, 0.0, 0.0, 0.0, 0.0, 0.0],
+            10
+        )
+        .is_err());
         assert!(web::simb_simulate(&[10.0, 10.0, 20.0, 20.0, 30.0], &[0.0; 5], 10).is_err());
         assert!(web::simb_simulate(&[10.0, 10.0, 20.0, 20.0, 30.0, 30.0], &[0.0; 6], 0).is_err());
         assert!(web::simb_scene(1, 0).is_err());

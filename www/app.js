@@ -20,8 +20,12 @@ const state = (window.rpinState = {
   lastPrediction: null,
   lastTruth: null,
   error: null,
+  notice: null,
   scene: null,
   phase: "loading",
+  frame: 0,
+  lastFrame: 0,
+  playing: false,
   predictions: 0,
   draws: { truth: 0, prediction: 0 },
   timings: {},
@@ -50,8 +54,17 @@ function showError(msg) {
   const text = String(msg && msg.message ? msg.message : msg);
   state.error = text;
   $("error-text").textContent = text;
+  $("error").classList.remove("notice");
   $("error").hidden = false;
   setProgress(null);
+}
+/** A non-fatal message in the same banner (the page stays usable). */
+function showNotice(text) {
+  state.notice = text;
+  if (state.error) return;
+  $("error-text").textContent = text;
+  $("error").classList.add("notice");
+  $("error").hidden = false;
 }
 $("error-reload").onclick = () => location.reload();
 $("error-dismiss").onclick = () => {
@@ -273,6 +286,9 @@ function play(fromStart) {
   const last = S.shot.k + S.shot.steps - 1;
   if (fromStart || S.frame >= last) S.frame = 0;
   S.playing = true;
+  state.playing = true;
+  state.frame = S.frame;
+  state.lastFrame = last;
   lastTick = performance.now();
   $("play").textContent = "❚❚";
   $("play").setAttribute("aria-label", "Pause");
@@ -280,6 +296,7 @@ function play(fromStart) {
 }
 function pause() {
   S.playing = false;
+  state.playing = false;
   $("play").textContent = "▶";
   $("play").setAttribute("aria-label", "Play");
 }
@@ -289,6 +306,7 @@ function tick(now) {
   if (now - lastTick >= 1000 / FPS) {
     lastTick = now;
     S.frame = Math.min(last, S.frame + 1);
+    state.frame = S.frame;
     redraw();
     if (S.frame >= last) {
       pause();
@@ -622,7 +640,7 @@ async function chooseBackend(pref) {
     if (!g.ok) {
       state.backend = "cpu";
       note.textContent = `WebGPU is not available here (${g.why}); using the CPU.`;
-      if (pref === "webgpu") showError(`WebGPU backend unavailable: ${g.why}. The CPU backend is used instead.`);
+      if (pref === "webgpu") showNotice(`WebGPU was asked for but is unavailable: ${g.why}. The CPU backend is used instead.`);
     } else if (pref === "webgpu") {
       state.backend = "webgpu";
       note.textContent = `WebGPU: ${g.ms.toFixed(1)} ms per prediction.`;

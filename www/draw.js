@@ -192,6 +192,7 @@ export function aim(ctx, cue, v, maxSpeed, pull, s, dragging) {
 export function errorChart(canvas, errors, current, k) {
   const { ctx, w, h } = fit(canvas);
   ctx.clearRect(0, 0, w, h);
+  ctx.textAlign = "left";
   ctx.fillStyle = "#9aa0ad";
   ctx.font = "11px system-ui, sans-serif";
   ctx.textBaseline = "top";
@@ -199,24 +200,31 @@ export function errorChart(canvas, errors, current, k) {
     ctx.fillText("per-step error of the prediction appears after a strike", 4, 4);
     return;
   }
-  const top = 16;
+  const fmt = (v) => (v >= 100 ? v.toFixed(0) : v >= 10 ? v.toFixed(1) : v.toFixed(2));
+  const left = 40;
+  const top = 18;
   const bottom = h - 14;
-  const max = Math.max(2, ...errors) * 1.1;
-  const bw = (w - 40) / errors.length;
-  ctx.fillText(`error per step (px, mean over balls); max ${Math.max(...errors).toFixed(2)}`, 4, 2);
+  const peak = Math.max(...errors);
+  const max = Math.max(1, peak) * 1.05;
+  const bw = (w - left - 4) / errors.length;
+  const j0 = current - k;
+  const now = j0 >= 0 && j0 < errors.length ? `; step ${j0 + 1}: ${fmt(errors[j0])} px` : "";
+  ctx.fillText(`prediction error per step (px, mean over balls)${now}`, 4, 2);
   for (let j = 0; j < errors.length; j++) {
-    const bh = ((bottom - top) * errors[j]) / max;
-    ctx.fillStyle = j === current - k ? "#56b4e9" : j < current - k ? "#4a6f88" : "#2d3442";
-    ctx.fillRect(34 + j * bw + 0.5, bottom - bh, Math.max(1, bw - 1), bh);
+    const bh = Math.max(1, ((bottom - top) * errors[j]) / max);
+    ctx.fillStyle = j === j0 ? "#56b4e9" : j < j0 ? "#4a6f88" : "#2d3442";
+    ctx.fillRect(left + j * bw + 0.5, bottom - bh, Math.max(1, bw - 1), bh);
   }
   ctx.fillStyle = "#9aa0ad";
-  ctx.textBaseline = "alphabetic";
-  ctx.fillText(`${max.toFixed(1)}`, 2, top + 8);
-  ctx.fillText("0", 2, bottom);
-  ctx.textBaseline = "top";
-  ctx.fillText(`frame ${k}`, 34, bottom + 1);
   ctx.textAlign = "right";
-  ctx.fillText(`frame ${k + errors.length - 1}`, w - 6, bottom + 1);
+  ctx.textBaseline = "middle";
+  ctx.fillText(fmt(peak), left - 4, bottom - ((bottom - top) * peak) / max);
+  ctx.fillText("0", left - 4, bottom);
+  ctx.textBaseline = "top";
+  ctx.textAlign = "left";
+  ctx.fillText(`frame ${k}`, left, bottom + 1);
+  ctx.textAlign = "right";
+  ctx.fillText(`frame ${k + errors.length - 1}`, w - 4, bottom + 1);
 }
 
 /** Small legend swatch: a line in the ball's colour with its dash pattern. */

@@ -45,6 +45,31 @@ async function fetchBytes(url, what) {
   return out;
 }
 
+/** A streaming wasm Response that reports download progress (compiles while it downloads). */
+async function fetchWasm(url) {
+  let res;
+  try {
+    res = await fetch(url, { cache: "no-cache" });
+  } catch (e) {
+    throw new Error(`cannot fetch the wasm module (${url}): ${e.message}`);
+  }
+  if (!res.ok) throw new Error(`the wasm module was not found (${url}: HTTP ${res.status}); build it with scripts/build-web.sh`);
+  const total = Number(res.headers.get("content-length")) || 0;
+  let loaded = 0;
+  const counted = res.body.pipeThrough(
+    new TransformStream({
+      transform(chunk, out) {
+        loaded += chunk.length;
+        post({ type: "progress", what: "wasm", loaded, total });
+        out.enqueue(chunk);
+      },
+    }),
+  );
+  const streamed = new Response(counted, { headers: { "Content-Type": "application/wasm" } });
+  streamed.size = () => loaded;
+  return streamed;
+}
+
 function median(xs) {
   const s = [...xs].sort((a, b) => a - b);
   const n = s.length;
@@ -63,9 +88,14 @@ async function init({ weightsUrl, wasmUrl, presetName }) {
     throw new Error(`the wasm package is missing or broken (${pkgUrl}): ${e.message}. Build it with scripts/build-web.sh`);
   }
   // Wasm and weights download together; the wasm compiles while the weights arrive.
-  const wasmP = fetchBytes(wasmHref, "wasm").then((bytes) =>
-    mod.default({ module_or_path: bytes }).then(() => bytes.length),
-  );
+  const wasmP = fetchWasm(wasmHref).then(async (res) => {
+    try {
+      await mod.default({ module_or_path: res });
+    } catch (e) {
+      throw new Error(`the wasm module failed to start (${wasmHref}): ${e.message}`);
+    }
+    return res.size();
+  });
   const weightsP = fetchBytes(weightsHref, "weights");
   const [wasmSize, wBytes] = await Promise.all([wasmP, weightsP]);
   wasm = mod;

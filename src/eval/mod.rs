@@ -32,13 +32,16 @@ pub fn centre_errors(
             let vs: f64 = v.iter().map(|&x| x as f64).sum::<f64>().max(1e-12);
             (0..t)
                 .map(|ti| {
-                    let mut s = 0.0;
-                    for oi in 0..o {
-                        let k = ((bi * t + ti) * o + oi) * 4;
-                        let dx = (p[k] - g[k]) as f64;
-                        let dy = (p[k + 1] - g[k + 1]) as f64;
-                        s += v[oi] as f64 * (dx * dx + dy * dy);
-                    }
+                    let s: f64 = v
+                        .iter()
+                        .enumerate()
+                        .map(|(oi, &vo)| {
+                            let k = ((bi * t + ti) * o + oi) * 4;
+                            let dx = (p[k] - g[k]) as f64;
+                            let dy = (p[k + 1] - g[k + 1]) as f64;
+                            vo as f64 * (dx * dx + dy * dy)
+                        })
+                        .sum();
                     s / vs
                 })
                 .collect()

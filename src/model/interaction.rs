@@ -20,6 +20,7 @@ pub enum Unit {
 }
 
 impl Unit {
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         mode: Interaction,
         cin: usize,

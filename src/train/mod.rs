@@ -47,6 +47,11 @@ pub struct Progress {
     pub samples_per_s: f64,
 }
 
+/// A training window: (video, first frame).
+pub type Window = (usize, usize);
+/// (horizontal, vertical) flip of one sample.
+pub type Flips = (bool, bool);
+
 /// The windows and flips of step `step`: a pure function of the seed and the step, so a
 /// resumed run sees exactly the batches it would have seen.
 pub fn step_windows(
@@ -56,7 +61,7 @@ pub fn step_windows(
     batch: usize,
     flip_h: bool,
     flip_v: bool,
-) -> (Vec<(usize, usize)>, Vec<(bool, bool)>) {
+) -> (Vec<Window>, Vec<Flips>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9).wrapping_add(step));
     let w = (0..batch)
         .map(|_| windows[rng.random_range(0..windows.len())])
@@ -237,12 +242,12 @@ impl Trainer {
             bar.set_position(step);
             bar.set_message(format!("loss {l:.5} lr {lr:.2e} {sps:.1} samples/s"));
             let secs = elapsed_before + start.elapsed().as_secs_f64();
-            if step % self.log_every == 0 || step == s.steps {
+            if step.is_multiple_of(self.log_every) || step == s.steps {
                 let rec = serde_json::json!({"kind": "train", "step": step, "samples": step * s.batch as u64,
                     "loss": l, "position": scalar(parts.position.detach()), "lr": lr, "samples_per_s": sps, "secs": secs});
                 writeln!(log, "{rec}").map_err(|e| e.to_string())?;
             }
-            if self.eval_every > 0 && (step % self.eval_every == 0 || step == s.steps) {
+            if self.eval_every > 0 && (step.is_multiple_of(self.eval_every) || step == s.steps) {
                 let v = validate(&model, &val, t, &device);
                 let rec = serde_json::json!({"kind": "val", "step": step, "error_x1000": v, "secs": secs});
                 writeln!(log, "{rec}").map_err(|e| e.to_string())?;

@@ -46,7 +46,10 @@ pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
     while decade <= ymax {
         if decade >= ymin {
             chart
-                .draw_series(LineSeries::new(vec![(0.0, decade), (xmax, decade)], &RGBColor(210, 210, 210)))
+                .draw_series(LineSeries::new(
+                    vec![(0.0, decade), (xmax, decade)],
+                    &RGBColor(210, 210, 210),
+                ))
                 .map_err(|e| e.to_string())?;
         }
         decade *= 10.0;

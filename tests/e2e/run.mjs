@@ -127,6 +127,7 @@ async function run(name, flags, { backend, expectBackend, benchN }) {
     const before = await page.evaluate(() => window.rpinState.predictions);
     await page.waitForFunction((n) => window.rpinState.predictions >= 1, before, { timeout: 30000 });
     await page.screenshot({ path: join(out, `simb-aim-${name}.png`) });
+    log("first prediction drawn");
 
     // A real mouse drag back from the cue ball.
     const box = await page.locator("#table").boundingBox();
@@ -148,7 +149,8 @@ async function run(name, flags, { backend, expectBackend, benchN }) {
     await page.screenshot({ path: join(out, `simb-drag-${name}.png`) });
     await page.mouse.up();
     await page.waitForFunction(() => window.rpinState.phase === "shot" && window.rpinState.lastTruth, null, { timeout: 30000 });
-    await page.waitForFunction(() => document.getElementById("scrub").value === document.getElementById("scrub").max, null, { timeout: 20000 });
+    await page.waitForFunction(() => !window.rpinState.playing && window.rpinState.frame === window.rpinState.lastFrame && window.rpinState.lastFrame > 0, null, { timeout: 20000 });
+    await page.waitForTimeout(100);
     s = await page.evaluate(() => window.rpinState);
     const aim = s.lastTruth.aim;
     check(aim[0] > 0 && aim[1] > 0, `the shot goes away from the pull (aim ${aim.map((x) => x.toFixed(2))})`);
