@@ -36,6 +36,18 @@ enum Cmd {
     /// Model facts.
     #[command(subcommand)]
     Model(ModelCmd),
+    /// Compare the PHYRE sandbox's statuses with PHYRE's Box2D labels.
+    PhyreAgree {
+        /// A labels file in the format of PHYRE's labels_dev.json.
+        #[arg(long)]
+        labels: PathBuf,
+        /// Only templates whose number is even or odd (held-out checks).
+        #[arg(long)]
+        templates: Option<String>,
+        /// Print every disagreeing (task, action).
+        #[arg(long)]
+        verbose: bool,
+    },
     /// Check the port against an official parity fixture folder.
     Parity {
         dir: PathBuf,
@@ -125,6 +137,19 @@ enum RenderCmd {
         #[command(flatten)]
         table: TableArgs,
     },
+    /// A PHYRE task frame (256x256, upright) with an optional red-ball action.
+    Phyre {
+        #[arg(long)]
+        task: String,
+        /// Action "X,Y,R" in [0,1]^3 (omit for the scene without a ball).
+        #[arg(long, allow_hyphen_values = true)]
+        action: Option<String>,
+        /// Frame at 1 fps (frame k is the state after 60k+1 steps); omit for the initial scene.
+        #[arg(long)]
+        frame: Option<usize>,
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -201,11 +226,61 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 .map_err(|e| e.to_string())?;
             save_png(&out, &img.data, img.width, img.height)?;
         }
+        Cmd::Render(RenderCmd::Phyre {
+            task,
+            action,
+            frame,
+            out,
+        }) => {
+            rpin::render::phyre::cli_render(
+                &task,
+                action.as_deref(),
+                frame,
+                &out.to_string_lossy(),
+            )
+            .map_err(|e| e.to_string())?;
+        }
+        Cmd::PhyreAgree {
+            labels,
+            templates,
+            verbose,
+        } => {
+            use rpin::sim::phyre;
+            let text = std::fs::read_to_string(&labels).map_err(|e| io_err(&labels, e))?;
+            let mut l = phyre::parse_labels(&text).map_err(|e| e.to_string())?;
+            if let Some(sel) = templates {
+                let even = match sel.as_str() {
+                    "even" => true,
+                    "odd" => false,
+                    _ => return Err("--templates wants even or odd".into()),
+                };
+                l.tasks.retain(|id, _| {
+                    id.get(..5)
+                        .and_then(|t| t.parse::<u32>().ok())
+                        .is_some_and(|t| t.is_multiple_of(2) == even)
+                });
+            }
+            let tasks = phyre::load_tasks().map_err(|e| e.to_string())?;
+            let res = phyre::agree_all(tasks, &l, &phyre::SimParams::default())
+                .map_err(|e| e.to_string())?;
+            if verbose {
+                for r in &res {
+                    if !r.disagreements.is_empty() {
+                        println!("{} disagree {:?}", r.task_id, r.disagreements);
+                    }
+                }
+            }
+            println!("{}", phyre::report(&res));
+        }
         Cmd::Bench(BenchCmd::Sim { secs }) => {
             if !(secs.is_finite() && secs > 0.0 && secs <= 3600.0) {
                 return Err(format!("--secs must be in (0, 3600], got {secs}"));
             }
             println!("simb_videos_per_s {:.1}", bench_videos_per_sec(secs));
+            let r =
+                rpin::sim::phyre::bench::bench_sim(1000, &rpin::sim::phyre::SimParams::default())
+                    .map_err(|e| e.to_string())?;
+            println!("{r}");
         }
         Cmd::Bench(BenchCmd::Model { reps }) => {
             for (name, steps) in [("simb", 20), ("phyre", 10)] {

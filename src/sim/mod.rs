@@ -1,5 +1,6 @@
 //! Physics simulators that generate RPIN training data.
 
+pub mod phyre;
 pub mod simb;
 
 use std::fmt;
@@ -23,6 +24,16 @@ pub enum SimError {
     OutOfRange(String),
     /// Writing the output failed.
     Io(String),
+    /// A PHYRE action is malformed: a component is NaN or infinite, or a literal ball has a
+    /// zero, negative or non-finite radius. (A well-formed action that overlaps a body or
+    /// leaves the scene is not an error: its status is `InvalidInput`, as in PHYRE.)
+    InvalidAction(String),
+    /// No PHYRE task with that id (ids look like `"00000:000"`).
+    UnknownTask(String),
+    /// The task file is truncated, malformed or inconsistent.
+    BadTaskFile(String),
+    /// Any other bad argument (stride 0, a frame index out of range, ...).
+    BadArgument(String),
 }
 
 impl fmt::Display for SimError {
@@ -36,6 +47,10 @@ impl fmt::Display for SimError {
             SimError::Placement(m) => write!(f, "cannot place balls: {m}"),
             SimError::OutOfRange(m) => write!(f, "out of range: {m}"),
             SimError::Io(m) => write!(f, "i/o error: {m}"),
+            SimError::InvalidAction(m) => write!(f, "invalid action: {m}"),
+            SimError::UnknownTask(m) => write!(f, "unknown task: {m}"),
+            SimError::BadTaskFile(m) => write!(f, "bad task file: {m}"),
+            SimError::BadArgument(m) => write!(f, "bad argument: {m}"),
         }
     }
 }

@@ -9,6 +9,8 @@
 //! `exp` is evaluated with basic IEEE operations only ([`exp_neg`]) so the images are
 //! bit-identical on every platform.
 
+pub mod phyre;
+
 use crate::sim::simb::{generate, SimbConfig};
 use crate::sim::SimError;
 

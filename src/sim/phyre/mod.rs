@@ -1,0 +1,57 @@
+//! PHYRE ball tier (Bakhtin et al. 2019, data from phyre 0.2.2) on rapier2d.
+//!
+//! * [`load_tasks`] decodes the 2500 shipped tasks (`assets/phyre/tasks.bin`);
+//!   [`TaskSet::get`] looks one up (`"00000:000"`; instance numbers are not
+//!   contiguous).
+//! * [`Action`] -> red ball with PHYRE's exact mapping ([`action_to_ball`],
+//!   [`place_ball`]): float32 scaling, inside-scene check on unquantised
+//!   values, ties-to-even radius, truncated centre, occlusion test against
+//!   every body (walls included) with PHYRE's 1e-5 px tolerance.
+//! * [`simulate`] runs PHYRE's loop: up to 1000 steps of 1/60 s, SOLVED once
+//!   the goal (TOUCHING) held for 180 consecutive steps; two single-circle goal
+//!   bodies touch when their centres are closer than `r1 + r2 + 0.1 px`, other
+//!   pairs when their core shapes are within Box2D's polygon skins
+//!   (`IsTouching`).
+//!
+//! # Bad input vs INVALID_INPUT
+//! A NaN/infinite action component is a typed error
+//! ([`SimError::InvalidAction`](crate::sim::SimError)); a finite component
+//! outside `[0,1]`, a ball outside the scene or a ball overlapping a body is
+//! PHYRE's [`Status::InvalidInput`] (not an error). A literal ball with a
+//! zero/negative radius ([`simulate_user_ball`]) is a typed error.
+//!
+//! # Box2D mimicry (rapier settings, see [`SimParams::default`])
+//! Units are metres (6 px per metre), gravity -9.8, density 0.25 (dynamic),
+//! friction 0.5 (geometric mean), restitution 0.2 (max), angular damping 0.01.
+//! One rapier substep with 15 PGS + 15 relax iterations (Box2D: 15 velocity /
+//! 20 position iterations, and exact Box2D free fall), 60 Hz critically
+//! damped contacts, a 0.01 m contact skin on polygons (Box2D's polygon
+//! radius), Box2D's 1 m/s restitution threshold and "no speculative contacts
+//! between dynamic bodies" applied with a contact-modification hook, rapier's
+//! own sleeping off (it froze bodies Box2D keeps moving) and an exact early
+//! exit once Box2D would have put the whole world to sleep.
+
+pub mod action;
+pub mod tasks;
+pub mod world;
+
+pub use action::{
+    action_to_ball, ball_occludes_body, check_ball, place_ball, round_half_even, Action, Invalid,
+    UserBall,
+};
+pub use tasks::{
+    default_actions, fold0, load_tasks, parse_tasks, Body, Color, Fold, Goal, PhyreTask, Shape,
+    ShapeType, TaskSet, Template, PALETTE, SCENE_SIZE,
+};
+pub use world::{
+    pose_bodies, scene_with_ball, simulate, simulate_bodies, simulate_user_ball, simulate_with,
+    trajectory_hash, BodyState, Frame, Outcome, PhyreWorld, SimParams, Status, FPS, MAX_STEPS,
+    PIXELS_IN_METER, STEPS_FOR_SOLUTION,
+};
+
+pub mod agree;
+pub use agree::{
+    agree_all, agree_pairs, agree_task, parse_labels, report, Confusion, Labels, TaskAgreement,
+};
+#[cfg(feature = "native")]
+pub mod bench;
