@@ -774,7 +774,7 @@ fn cli_bad_input_exits_2_with_one_line() {
         assert_eq!(o.status.code(), Some(2), "{args:?}");
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
-        assert!(err.starts_with("error: "), "{err}");
+        assert!(err.starts_with("rpin: error: "), "{err}");
     }
 }
 

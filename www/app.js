@@ -1,5 +1,5 @@
 // The demo page: SimB billiards with live RPIN predictions. All compute runs in worker.js.
-import { Engine, median } from "./client.js";
+import { Engine, manifest, median, webgpuAvailable } from "./client.js";
 import * as D from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
@@ -97,6 +97,8 @@ function onProgress(m) {
 }
 
 const engine = new Engine({ onProgress, onFatal: showError });
+let gpuEngine = null; // the worker that runs the WebGPU package, once started
+const engineFor = (backend) => (backend === "webgpu" && gpuEngine ? gpuEngine : engine);
 
 // ---------------------------------------------------------------------------------------------
 // URL hash: mode, scene and shot.
@@ -176,7 +178,7 @@ async function pump() {
   inflight = true;
   try {
     const scene = S.scene;
-    const r = await engine.call("shot", {
+    const r = await engineFor(state.backend).call("shot", {
       positions: flatPositions(scene),
       velocities: velocities(),
       steps: S.steps,
@@ -207,7 +209,7 @@ async function fire() {
   try {
     const scene = S.scene;
     const aim = [...S.aim];
-    const r = await engine.call("shot", {
+    const r = await engineFor(state.backend).call("shot", {
       positions: flatPositions(scene),
       velocities: velocities(),
       steps: S.steps,
@@ -614,19 +616,55 @@ function showBackend() {
   state.backendPref = $("backend").value;
 }
 
+let buildInfo = null; // pkg/build.json
+
 async function tryWebgpu() {
   if (backendInfo.webgpu) return backendInfo.webgpu;
   let info;
   try {
-    const r = await engine.call("webgpu");
-    const warm = await engine.call("bench", { backend: "webgpu", n: 3, warm: 1 });
+    const where = buildInfo && buildInfo.webgpu;
+    if (!where) throw new Error("this build has no WebGPU package");
+    const avail = await webgpuAvailable();
+    if (!avail.ok) throw new Error(avail.why);
+    if (where === "pkg") gpuEngine = engine;
+    else {
+      let failed = null;
+      gpuEngine = new Engine({
+        pkg: where,
+        onFatal: (m) => {
+          failed = m;
+          gpuFailed(m);
+        },
+      });
+      await gpuEngine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
+      if (failed) throw new Error(failed);
+    }
+    const r = await gpuEngine.call("webgpu");
+    const warm = await gpuEngine.call("bench", { backend: "webgpu", n: 3, warm: 1 });
     info = { ok: true, adapter: r.adapter, ms: warm.median_ms };
   } catch (e) {
     info = { ok: false, why: e.message };
+    if (gpuEngine && gpuEngine !== engine) gpuEngine.terminate();
+    gpuEngine = null;
   }
   backendInfo.webgpu = info;
   state.webgpu = info;
   return info;
+}
+
+/** The WebGPU worker died (a panic, a lost device): carry on with the CPU. */
+function gpuFailed(message) {
+  backendInfo.webgpu = { ok: false, why: message };
+  state.webgpu = backendInfo.webgpu;
+  if (gpuEngine && gpuEngine !== engine) gpuEngine.terminate(message);
+  gpuEngine = null;
+  if (state.backend === "webgpu") {
+    state.backend = "cpu";
+    showBackend();
+    showNotice(`The WebGPU backend stopped (${message}); the CPU backend takes over.`);
+    if (state.phase === "shot") fire();
+    else requestPreview();
+  }
 }
 
 async function chooseBackend(pref) {
@@ -678,11 +716,15 @@ async function applyHash() {
   if (h.mode && h.mode !== state.mode) setMode(h.mode);
 }
 
+function weightsUrl() {
+  return params.get("weights") || "./weights/simb.safetensors";
+}
+
 async function main() {
   const t0 = performance.now();
   setProgress({ frac: 0, text: "Starting the compute worker…" });
-  const weightsUrl = params.get("weights") || "./weights/simb.safetensors";
-  const info = await engine.call("init", { weightsUrl, presetName: "simb" });
+  const [info, built] = await Promise.all([engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" }), manifest()]);
+  buildInfo = built || { webgpu: info.hasWebgpu ? "pkg" : null };
   S.info = info;
   state.timings.initMs = performance.now() - t0;
   state.backend = "cpu";

@@ -1,13 +1,16 @@
 // Promise wrapper around worker.js, shared by the demo and the benchmark page.
 
 export class Engine {
-  constructor({ onProgress, onFatal } = {}) {
+  constructor({ onProgress, onFatal, pkg = "pkg" } = {}) {
+    this.pkg = pkg;
     this.onProgress = onProgress || (() => {});
     this.onFatal = onFatal || (() => {});
     this.pending = new Map();
     this.nextId = 1;
     this.dead = null;
-    this.worker = new Worker(new URL("./worker.js", import.meta.url), { type: "module", name: "rpin" });
+    const url = new URL("./worker.js", import.meta.url);
+    if (pkg !== "pkg") url.searchParams.set("pkg", pkg);
+    this.worker = new Worker(url, { type: "module", name: `rpin ${pkg}` });
     this.worker.onmessage = (ev) => this.#receive(ev.data);
     this.worker.onerror = (ev) => {
       ev.preventDefault();
@@ -45,6 +48,14 @@ export class Engine {
     });
   }
 
+  /** Stops the worker; pending requests fail, onFatal is not called. */
+  terminate(why = "stopped") {
+    this.worker.terminate();
+    this.dead = this.dead || why;
+    for (const { reject } of this.pending.values()) reject(new Error(why));
+    this.pending.clear();
+  }
+
   get busy() {
     return this.pending.size > 0;
   }
@@ -66,4 +77,14 @@ export function median(xs) {
   const s = [...xs].sort((a, b) => a - b);
   const n = s.length;
   return n === 0 ? NaN : n % 2 ? s[(n - 1) / 2] : 0.5 * (s[n / 2 - 1] + s[n / 2]);
+}
+
+/** The build manifest written by scripts/build-web.sh (null when absent). */
+export async function manifest() {
+  try {
+    const r = await fetch(new URL("./pkg/build.json", import.meta.url), { cache: "no-cache" });
+    return r.ok ? await r.json() : null;
+  } catch {
+    return null;
+  }
 }

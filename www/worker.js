@@ -76,10 +76,13 @@ function median(xs) {
   return n === 0 ? NaN : n % 2 ? s[(n - 1) / 2] : 0.5 * (s[n / 2 - 1] + s[n / 2]);
 }
 
-async function init({ weightsUrl, wasmUrl, presetName }) {
+// Which wasm package this worker runs: "pkg" (CPU) or, say, "pkg/webgpu".
+const PKG = (new URL(self.location.href).searchParams.get("pkg") || "pkg").replace(/[^a-z0-9/_-]/gi, "");
+
+async function init({ weightsUrl, presetName }) {
   preset = presetName || "simb";
-  const pkgUrl = new URL("./pkg/rpin.js", self.location.href).href;
-  const wasmHref = new URL(wasmUrl || "./pkg/rpin_bg.wasm", self.location.href).href;
+  const pkgUrl = new URL(`./${PKG}/rpin.js`, self.location.href).href;
+  const wasmHref = new URL(`./${PKG}/rpin_bg.wasm`, self.location.href).href;
   const weightsHref = new URL(weightsUrl || "./weights/simb.safetensors", self.location.href).href;
   let mod;
   try {
