@@ -794,12 +794,17 @@ mod cli {
         assert!(o.status.success());
         let line = String::from_utf8_lossy(&o.stdout).to_string();
         let v: f64 = line
-            .trim()
-            .strip_prefix("simb_videos_per_s ")
+            .lines()
+            .find_map(|l| l.strip_prefix("simb_videos_per_s "))
             .unwrap()
+            .trim()
             .parse()
             .unwrap();
         assert!(v > 0.0);
+        assert!(
+            line.lines().any(|l| l.starts_with("phyre_actions_per_s ")),
+            "{line}"
+        );
     }
 
     #[test]

@@ -618,6 +618,7 @@ function showBackend() {
 
 let buildInfo = null; // pkg/build.json
 
+/** Starts the WebGPU worker and model once; `{ok, adapter, why}`. */
 async function tryWebgpu() {
   if (backendInfo.webgpu) return backendInfo.webgpu;
   let info;
@@ -640,8 +641,7 @@ async function tryWebgpu() {
       if (failed) throw new Error(failed);
     }
     const r = await gpuEngine.call("webgpu");
-    const warm = await gpuEngine.call("bench", { backend: "webgpu", n: 3, warm: 1 });
-    info = { ok: true, adapter: r.adapter, ms: warm.median_ms };
+    info = { ok: true, adapter: r.adapter };
   } catch (e) {
     info = { ok: false, why: e.message };
     if (gpuEngine && gpuEngine !== engine) gpuEngine.terminate();
@@ -672,6 +672,7 @@ async function chooseBackend(pref) {
   const note = $("backend-note");
   if (pref === "cpu") {
     state.backend = "cpu";
+    note.textContent = "";
   } else {
     note.textContent = "Starting WebGPU…";
     const g = await tryWebgpu();
@@ -681,18 +682,38 @@ async function chooseBackend(pref) {
       if (pref === "webgpu") showNotice(`WebGPU was asked for but is unavailable: ${g.why}. The CPU backend is used instead.`);
     } else if (pref === "webgpu") {
       state.backend = "webgpu";
-      note.textContent = `WebGPU: ${g.ms.toFixed(1)} ms per prediction.`;
+      note.textContent = "WebGPU in use. Its first prediction compiles the shaders and takes longer.";
+    } else if (g.adapter.fallback) {
+      state.backend = "cpu";
+      note.textContent = "This browser's WebGPU adapter is a software one (no GPU); the CPU backend is faster. Pick WebGPU to try it anyway.";
     } else {
-      const cpu = backendInfo.cpu.ms ?? (await engine.call("bench", { backend: "cpu", n: 3, warm: 1 })).median_ms;
-      backendInfo.cpu.ms = cpu;
-      state.backend = g.ms < cpu ? "webgpu" : "cpu";
-      note.textContent = `Auto picked the faster: CPU ${cpu.toFixed(1)} ms, WebGPU ${g.ms.toFixed(1)} ms${g.adapter.fallback ? " (software adapter)" : ""}.`;
+      // A real GPU: compile the shaders on a short rollout, time a full one, keep the faster.
+      note.textContent = "Timing WebGPU…";
+      try {
+        await gpuEngine.call("bench", { backend: "webgpu", n: 0, warm: 1, steps: 2 });
+        const gms = (await gpuEngine.call("bench", { backend: "webgpu", n: 2, warm: 0 })).median_ms;
+        const cms = S.times.length ? median(S.times) : (await engine.call("bench", { backend: "cpu", n: 2, warm: 1 })).median_ms;
+        g.ms = gms;
+        state.backend = gms < cms ? "webgpu" : "cpu";
+        note.textContent = `Auto picked the faster backend: WebGPU ${gms.toFixed(0)} ms, CPU ${cms.toFixed(0)} ms per prediction.`;
+      } catch (e) {
+        state.backend = "cpu";
+        note.textContent = `WebGPU failed (${e.message}); using the CPU.`;
+      }
     }
   }
   showBackend();
   if (state.phase === "shot") fire();
   else requestPreview();
 }
+
+/** Test hook: the current aim's prediction on one backend (flat centres). */
+window.rpinTest = {
+  async predict(backend) {
+    const r = await engineFor(backend).call("shot", { positions: flatPositions(S.scene), velocities: velocities(), steps: S.steps, backend, inputs: false });
+    return { backend: r.backend, ms: r.ms, positions: Array.from(r.prediction) };
+  },
+};
 
 // ---------------------------------------------------------------------------------------------
 // Start.

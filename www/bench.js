@@ -1,6 +1,6 @@
 // Benchmark: 50 SimB (and 20 PHYRE, when available) predictions per backend; medians in
 // window.rpinBench = {simb_ms, phyre_ms, backend, backends: {cpu: {...}, webgpu: {...}}, ...}.
-import { Engine } from "./client.js";
+import { Engine, manifest, webgpuAvailable } from "./client.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -23,29 +23,45 @@ async function main() {
     onProgress: (m) => status(`loading ${m.what}: ${(m.loaded / 1e6).toFixed(1)} MB`),
     onFatal: (m) => fail(m),
   });
-  const info = await engine.call("init", { weightsUrl: params.get("weights") || "./weights/simb.safetensors", presetName: "simb" });
+  const weightsUrl = () => params.get("weights") || "./weights/simb.safetensors";
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
   Object.assign(out, { version: info.version, simd: info.simd, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
   const backends = ["cpu"];
+  const last = {};
+  let gpuEngine = null;
   if (params.get("backend") !== "cpu") {
     try {
       status("starting WebGPU…");
-      const g = await engine.call("webgpu");
+      const built = await manifest();
+      const where = (built && built.webgpu) || (info.hasWebgpu ? "pkg" : null);
+      if (!where) throw new Error("this build has no WebGPU package");
+      const avail = await webgpuAvailable();
+      if (!avail.ok) throw new Error(avail.why);
+      gpuEngine = where === "pkg" ? engine : new Engine({ pkg: where, onFatal: (m) => (out.errors.webgpu = m) });
+      if (gpuEngine !== engine) await gpuEngine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
+      const g = await gpuEngine.call("webgpu");
       out.webgpu_adapter = g.adapter;
+      out.webgpu_bytes = built && built.wasm_bytes ? built.wasm_bytes.webgpu : null;
       backends.push("webgpu");
     } catch (e) {
       out.errors.webgpu = e.message;
     }
   }
   for (const b of backends) {
-    status(`SimB on ${b}: ${n} predictions…`);
-    const r = await engine.call("bench", { backend: b, n, warm: 3, steps: 20, balls: 3 });
+    const gpu = b === "webgpu";
+    const runs = gpu ? Number(params.get("gpu_n")) || n : n;
+    status(`SimB on ${b}: ${runs} predictions…`);
+    // WebGPU warms up on a 2-step rollout (that compiles every shader).
+    const eng = gpu ? gpuEngine : engine;
+    const r = await eng.call("bench", { backend: b, n: runs, warm: gpu ? 1 : 3, warmSteps: gpu ? 2 : 20, steps: 20, balls: 3 });
     out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3 } };
+    last[b] = r.last;
     row(b, "SimB", r);
     if (info.hasPhyre) {
       try {
         status(`PHYRE on ${b}: 20 predictions…`);
-        const p = await engine.call("benchPhyre", { backend: b, n: 20, warm: 2 });
+        const p = await eng.call("benchPhyre", { backend: b, n: 20, warm: 2 });
         out.backends[b].phyre_ms = p.median_ms;
         out.backends[b].phyre = { n: p.n, min_ms: p.min_ms, max_ms: p.max_ms };
         row(b, "PHYRE", p);
@@ -53,6 +69,9 @@ async function main() {
         out.errors[`phyre_${b}`] = e.message;
       }
     }
+  }
+  if (last.cpu && last.webgpu) {
+    out.webgpu_vs_cpu_max_px = Math.max(...last.cpu.map((v, i) => Math.abs(v - last.webgpu[i])));
   }
   const best = Object.entries(out.backends).sort((a, b) => a[1].simb_ms - b[1].simb_ms)[0];
   out.backend = best[0];

@@ -181,10 +181,11 @@ async function shot({ positions, velocities, steps, backend, predict = true, inp
 }
 
 /** n timed SimB predictions (k frames encoded + `steps` rollout), after `warm` untimed ones. */
-async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3 }) {
+async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3, warmSteps = steps }) {
   const m = model(backend);
   const k = m.historyFrames;
   const times = [];
+  let last = null;
   for (let i = 0; i < warm + n; i++) {
     const scene = JSON.parse(wasm.simbScene(balls, 1000 + i));
     const vel = new Float32Array(balls * 2);
@@ -192,12 +193,14 @@ async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3 }) {
     vel[2 * scene.cue + 1] = scene.velocity[1];
     const video = wasm.simbSimulate(Float32Array.from(scene.positions.flat()), vel, k);
     const t0 = performance.now();
-    const p = await m.predictSimb(video, balls, steps);
+    const st = i < warm ? warmSteps : steps;
+    const p = await m.predictSimb(video, balls, st);
     const dt = performance.now() - t0;
-    if (p.length !== steps * balls * 2) throw new Error("bench: wrong prediction size");
+    if (p.length !== st * balls * 2) throw new Error("bench: wrong prediction size");
+    last = p;
     if (i >= warm) times.push(dt);
   }
-  return { backend, n, steps, balls, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), times };
+  return { backend, n, steps, balls, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), times, last: last && Array.from(last) };
 }
 
 const OPS = {

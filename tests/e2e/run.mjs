@@ -94,7 +94,7 @@ function watchConsole(page, name) {
   return errors;
 }
 
-async function run(name, flags, { backend, expectBackend, benchN }) {
+async function run(name, flags, { expectBackend, benchN }) {
   log(`=== run '${name}' (${flags.join(" ")})`);
   const browser = await chromium.launch({ executablePath: chromiumPath, headless: true, args: [...BASE_FLAGS, ...flags] });
   const r = {};
@@ -103,7 +103,7 @@ async function run(name, flags, { backend, expectBackend, benchN }) {
     const context = await browser.newContext({ viewport: { width: 1100, height: 900 }, deviceScaleFactor: 1 });
     const page = await context.newPage();
     const consoleErrors = watchConsole(page, name);
-    const query = backend ? `?backend=${backend}` : "";
+    const query = "";
     const t0 = Date.now();
     await page.goto(`${server.url}${query}#mode=simb&balls=3&seed=1234&steps=20`);
     let s = await waitReady(page);
@@ -119,10 +119,10 @@ async function run(name, flags, { backend, expectBackend, benchN }) {
     r.backend = s.backend;
     r.webgpu = s.webgpu;
     log(`backend in use: ${s.backend}; webgpu: ${JSON.stringify(s.webgpu)}`);
-    if (expectBackend === "cpu") check(s.backend === "cpu", "the CPU backend takes over without a GPU");
+    if (expectBackend === "cpu") check(s.backend === "cpu" && s.webgpu && !s.webgpu.ok, "the CPU backend takes over without a GPU");
     if (expectBackend === "webgpu") {
-      if (s.webgpu && s.webgpu.ok) check(s.backend === "webgpu", "the WebGPU backend is in use");
-      else log(`WebGPU backend not exercised: ${s.webgpu ? s.webgpu.why : "not tried"}`);
+      if (s.webgpu && s.webgpu.ok) check(s.webgpu.adapter.fallback ? s.backend === "cpu" : s.backend === "webgpu", `auto picks ${s.backend} (adapter ${JSON.stringify(s.webgpu.adapter)})`);
+      else log(`WebGPU is not available in this browser: ${s.webgpu ? s.webgpu.why : "not tried"}`);
     }
     const before = await page.evaluate(() => window.rpinState.predictions);
     await page.waitForFunction((n) => window.rpinState.predictions >= 1, before, { timeout: 30000 });
@@ -229,10 +229,31 @@ async function run(name, flags, { backend, expectBackend, benchN }) {
       await p.close();
     }
 
+    // The WebGPU backend, forced: its prediction must match the CPU's.
+    if (expectBackend === "webgpu" && r.webgpu && r.webgpu.ok) {
+      const pg = await context.newPage();
+      const gpuErrors = watchConsole(pg, `${name}/forced`);
+      const tg = Date.now();
+      await pg.goto(`${server.url}?backend=webgpu#mode=simb&balls=3&seed=77&steps=20`);
+      await waitReady(pg);
+      await pg.waitForFunction(() => window.rpinState.lastPrediction && window.rpinState.lastPrediction.backend === "webgpu", null, { timeout: 150000 });
+      const g = await pg.evaluate(() => window.rpinState.lastPrediction);
+      const c = await pg.evaluate(() => window.rpinTest.predict("cpu"));
+      const d = Math.max(...g.positions.map((v, i) => Math.abs(v - c.positions[i])));
+      r.webgpuFirstMs = g.ms;
+      r.webgpuVsCpuPx = d;
+      const label = await pg.textContent("#stat-backend");
+      check(/WebGPU/.test(label) && d < 1e-2, `WebGPU backend in use ("${label}"), first prediction ${(g.ms / 1000).toFixed(1)} s (shaders compile), max diff to CPU ${d.toExponential(1)} px`);
+      await pg.screenshot({ path: join(out, `simb-webgpu-${name}.png`) });
+      check(gpuErrors.length === 0, `WebGPU page: no console errors ${gpuErrors.join(" | ")}`);
+      await pg.close();
+      log(`forced WebGPU check took ${((Date.now() - tg) / 1000).toFixed(0)} s`);
+    }
+
     // Benchmark page.
     const pb = await context.newPage();
     const benchErrors = watchConsole(pb, `${name}/bench`);
-    await pb.goto(`${server.url}bench.html?n=${benchN}${backend === "cpu" ? "&backend=cpu" : ""}`);
+    await pb.goto(`${server.url}bench.html?n=${benchN}&backend=cpu`);
     await pb.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
     const bench = await pb.evaluate(() => window.rpinBench);
     check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}`);
@@ -249,8 +270,8 @@ async function run(name, flags, { backend, expectBackend, benchN }) {
 const server = await startServer();
 let code = 0;
 try {
-  await run("webgpu", ["--enable-unsafe-webgpu", "--enable-features=Vulkan", "--use-angle=swiftshader", "--use-webgpu-adapter=swiftshader"], { backend: "webgpu", expectBackend: "webgpu", benchN: 10 });
-  await run("cpu", ["--disable-gpu"], { backend: null, expectBackend: "cpu", benchN: 50 });
+  await run("webgpu", ["--enable-unsafe-webgpu", "--enable-features=Vulkan", "--use-angle=swiftshader", "--use-webgpu-adapter=swiftshader"], { expectBackend: "webgpu", benchN: 10 });
+  await run("cpu", ["--disable-gpu"], { expectBackend: "cpu", benchN: 50 });
   log(`all browser checks passed in ${((Date.now() - started) / 1000).toFixed(0)} s`);
 } catch (e) {
   console.error(`FAILED: ${e.message}`);
