@@ -5,7 +5,7 @@
 
 /// `trajectory_hash` of the paper config's video from seed 0 (3 balls, 100 frames), the same
 /// natively and in wasm.
-const SIMB_SEED0_HASH: u64 = 0x0000_0000_0000_0000;
+const SIMB_SEED0_HASH: u64 = 0x4a3f_d22a_237b_5684;
 
 #[cfg(not(target_arch = "wasm32"))]
 #[test]

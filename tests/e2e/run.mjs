@@ -270,7 +270,7 @@ async function run(name, flags, { expectBackend, benchN }) {
 const server = await startServer();
 let code = 0;
 try {
-  await run("webgpu", ["--enable-unsafe-webgpu", "--enable-features=Vulkan", "--use-angle=swiftshader", "--use-webgpu-adapter=swiftshader"], { expectBackend: "webgpu", benchN: 10 });
+  await run("webgpu", ["--enable-unsafe-webgpu"], { expectBackend: "webgpu", benchN: 10 });
   await run("cpu", ["--disable-gpu"], { expectBackend: "cpu", benchN: 50 });
   log(`all browser checks passed in ${((Date.now() - started) / 1000).toFixed(0)} s`);
 } catch (e) {
