@@ -447,3 +447,292 @@ fn simb_outputs(
     let out = model.forward(&batch, steps, false, None).map_err(err)?;
     Ok((out.boxes, w as f32, h as f32))
 }
+
+// ---------------------------------------------------------------------------------------------
+// PHYRE (ball tier). Scene coordinates: pixels of the 256x256 scene, y up, as the sandbox.
+
+use crate::render::phyre::{model_input, rpin_objects, MODEL_SIZE};
+use crate::sim::phyre::{self as phyre, Action, Invalid, PhyreTask, Shape, Status};
+
+fn phyre_task(task_id: &str) -> Result<&'static PhyreTask, JsValue> {
+    phyre::load_tasks().map_err(err)?.get(task_id).map_err(err)
+}
+
+fn phyre_action(x: f32, y: f32, r: f32) -> Result<Action, JsValue> {
+    if !(x.is_finite() && y.is_finite() && r.is_finite()) {
+        return Err(err(format!("action ({x}, {y}, {r}) is not finite")));
+    }
+    Ok(Action::new(x, y, r))
+}
+
+/// 128-px model box (y up) to scene pixels (y up).
+fn model_box_to_scene(b: [f32; 4]) -> [f32; 4] {
+    let k = (phyre::SCENE_SIZE - 1) as f32 / (MODEL_SIZE - 1) as f32;
+    [b[0] * k, b[1] * k, b[2] * k, b[3] * k]
+}
+
+/// Every ball-tier task, as JSON `{"templates": [{"id", "description", "tasks": [id, ..]}]}`.
+#[wasm_bindgen(js_name = phyreTasks)]
+pub fn phyre_tasks() -> Result<String, JsValue> {
+    let set = phyre::load_tasks().map_err(err)?;
+    let templates: Vec<serde_json::Value> = set
+        .templates
+        .iter()
+        .map(|t| {
+            let ids: Vec<&str> = set
+                .template_tasks(&t.id)
+                .map(|x| x.task_id.as_str())
+                .collect();
+            serde_json::json!({"id": t.id, "description": t.description, "tasks": ids})
+        })
+        .collect();
+    Ok(serde_json::json!({ "templates": templates, "size": phyre::SCENE_SIZE }).to_string())
+}
+
+/// One task for drawing, as JSON: `{"id", "description", "goal": [b1, b2], "solvable",
+/// "bodies": [{"color": [r, g, b], "dynamic", "wall", "position", "angle",
+/// "shapes": [{"circle": r} | {"polygon": [[x, y], ..]}]}]}`.
+#[wasm_bindgen(js_name = phyreScene)]
+pub fn phyre_scene(task_id: &str) -> Result<String, JsValue> {
+    let t = phyre_task(task_id)?;
+    let bodies: Vec<serde_json::Value> = t
+        .bodies
+        .iter()
+        .map(|b| {
+            let shapes: Vec<serde_json::Value> = b
+                .shapes
+                .iter()
+                .map(|s| match s {
+                    Shape::Circle { radius } => serde_json::json!({ "circle": radius }),
+                    Shape::Polygon { vertices } => serde_json::json!({ "polygon": vertices }),
+                })
+                .collect();
+            serde_json::json!({
+                "color": b.color.rgb(), "dynamic": b.dynamic, "wall": b.is_wall,
+                "position": b.position, "angle": b.angle, "shapes": shapes,
+            })
+        })
+        .collect();
+    Ok(serde_json::json!({
+        "id": t.task_id, "template": t.template_id, "description": t.description,
+        "goal": [t.goal.body1, t.goal.body2], "solvable": t.has_solutions,
+        "bodies": bodies, "size": phyre::SCENE_SIZE,
+    })
+    .to_string())
+}
+
+fn invalid_reason(i: Invalid) -> String {
+    match i {
+        Invalid::OutOfRange => "the action is outside [0, 1]".into(),
+        Invalid::OutsideScene => "the ball does not fit inside the scene".into(),
+        Invalid::Occludes(k) => format!("the ball overlaps body {k}"),
+    }
+}
+
+/// Where an action (`x`, `y`, `r` in [0, 1]) puts the red ball, as JSON
+/// `{"valid": true, "ball": {"x", "y", "radius"}}` or `{"valid": false, "reason"}`.
+#[wasm_bindgen(js_name = phyreBall)]
+pub fn phyre_ball(task_id: &str, x: f32, y: f32, r: f32) -> Result<String, JsValue> {
+    let t = phyre_task(task_id)?;
+    Ok(
+        match phyre::place_ball(t, phyre_action(x, y, r)?).map_err(err)? {
+            Ok(b) => {
+                serde_json::json!({"valid": true, "ball": {"x": b.x, "y": b.y, "radius": b.radius}})
+            }
+            Err(i) => serde_json::json!({"valid": false, "reason": invalid_reason(i)}),
+        }
+        .to_string(),
+    )
+}
+
+/// Simulates an action, as JSON: `{"status": "solved" | "not solved" | "invalid", "reason"?,
+/// "ball", "steps", "stride", "frames": [[x, y, angle, ..] per body, one per `stride` steps],
+/// "objects": [body index, ..], "boxes": [[[x1, y1, x2, y2] per object] at 1 fps]}`; frame 0 is
+/// the state after one step, boxes are RPIN's (frame 0, then every 60 steps) in scene pixels.
+#[wasm_bindgen(js_name = phyreSimulate)]
+pub fn phyre_simulate(
+    task_id: &str,
+    x: f32,
+    y: f32,
+    r: f32,
+    stride: usize,
+) -> Result<String, JsValue> {
+    let t = phyre_task(task_id)?;
+    let a = phyre_action(x, y, r)?;
+    if stride == 0 || 60 % stride != 0 {
+        return Err(err(format!("stride must divide 60, got {stride}")));
+    }
+    if let Err(i) = phyre::place_ball(t, a).map_err(err)? {
+        return Ok(
+            serde_json::json!({"status": "invalid", "reason": invalid_reason(i)}).to_string(),
+        );
+    }
+    let out = phyre::simulate(t, Some(a), stride, true).map_err(err)?;
+    let frames: Vec<Vec<f64>> = out
+        .frames
+        .iter()
+        .map(|f| f.bodies.iter().flat_map(|b| [b.x, b.y, b.angle]).collect())
+        .collect();
+    let per_second = 60 / stride;
+    let mut boxes = Vec::new();
+    let mut objects = Vec::new();
+    for k in (0..out.frames.len()).step_by(per_second) {
+        let posed = out.posed_bodies(t, k).map_err(err)?;
+        let objs = rpin_objects(&posed);
+        objects = objs.iter().map(|o| o.body_index).collect();
+        boxes.push(
+            objs.iter()
+                .map(|o| model_box_to_scene(o.box_xyxy))
+                .collect::<Vec<_>>(),
+        );
+    }
+    let status = match out.status {
+        Status::Solved => "solved",
+        Status::NotSolved => "not solved",
+        Status::InvalidInput => "invalid",
+    };
+    Ok(serde_json::json!({
+        "status": status, "steps": out.steps_simulated, "stride": stride,
+        "ball": out.user_ball.map(|b| serde_json::json!({"x": b.x, "y": b.y, "radius": b.radius})),
+        "frames": frames, "objects": objects, "boxes": boxes,
+    })
+    .to_string())
+}
+
+/// Checks a PHYRE input and queues the forward pass: `(boxes [1, T, O, 4], score, objects)`.
+fn phyre_outputs(
+    model: &Rpin,
+    task_id: &str,
+    a: Action,
+    steps: usize,
+) -> Result<(Tensor<4>, Option<Tensor<1>>, usize), JsValue> {
+    let c = &model.cfg;
+    if c.image_channels != 3
+        || c.input_width != MODEL_SIZE
+        || c.input_height != MODEL_SIZE
+        || c.input_size != 1
+    {
+        return Err(err(format!(
+            "the model ({}) is not a PHYRE model (128x128 input, one history frame)",
+            c.name
+        )));
+    }
+    if steps == 0 || steps > MAX_STEPS {
+        return Err(err(format!(
+            "steps must be in 1..={MAX_STEPS}, got {steps}"
+        )));
+    }
+    let t = phyre_task(task_id)?;
+    let ball = match phyre::place_ball(t, a).map_err(err)? {
+        Ok(b) => b,
+        Err(i) => return Err(err(format!("invalid action: {}", invalid_reason(i)))),
+    };
+    let bodies = phyre::scene_with_ball(t, Some(ball));
+    let objs = rpin_objects(&bodies);
+    if objs.is_empty() {
+        return Err(err("the scene has no object to predict"));
+    }
+    // Pairs need two objects: pad with an invalid copy of the first.
+    let o = objs.len().max(2);
+    let mut boxes = Vec::with_capacity(o * 4);
+    let mut valid = Vec::with_capacity(o);
+    for i in 0..o {
+        let ob = &objs[i.min(objs.len() - 1)];
+        boxes.extend(ob.box_xyxy);
+        valid.push(if i < objs.len() && ob.visible {
+            1.0
+        } else {
+            0.0
+        });
+    }
+    let device = model.device();
+    let n = MODEL_SIZE;
+    let images = Tensor::<5>::from_data(
+        TensorData::new(model_input(&bodies), [1, 1, 3, n, n]),
+        &device,
+    );
+    let batch = Batch::new(images, &boxes, &valid, o);
+    let out = model.forward(&batch, steps, false, None).map_err(err)?;
+    Ok((out.boxes, out.score, objs.len()))
+}
+
+#[wasm_bindgen]
+impl Model {
+    /// Predicts a PHYRE rollout for an action; resolves to `{boxes: Float32Array}` (`steps` x
+    /// objects x `[x1, y1, x2, y2]` in scene pixels, y up, objects in `phyreSimulate` order)
+    /// and `score` (the success probability, or NaN without a classifier).
+    #[wasm_bindgen(js_name = predictPhyre)]
+    pub fn predict_phyre(&self, task_id: &str, x: f32, y: f32, r: f32, steps: usize) -> Promise {
+        let inner = self.inner.clone();
+        let prepared =
+            phyre_action(x, y, r).and_then(|a| phyre_outputs(&inner.model, task_id, a, steps));
+        wasm_bindgen_futures::future_to_promise(async move {
+            let (boxes, score, objects) = prepared?;
+            let read = |e: burn::tensor::ExecutionError| {
+                err(format!("reading the prediction failed: {e:?}"))
+            };
+            let v = boxes
+                .into_data_async()
+                .await
+                .map_err(read)?
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .map_err(|e| err(format!("{e:?}")))?;
+            let o = v.len() / (4 * steps.max(1));
+            let mut out = Vec::with_capacity(steps * objects * 4);
+            for t in 0..steps {
+                for i in 0..objects {
+                    let b = &v[(t * o + i) * 4..(t * o + i) * 4 + 4];
+                    // Normalised (xc, yc, w, h) in the 128-px model frame -> scene xyxy.
+                    let s = MODEL_SIZE as f32;
+                    let (xc, yc, w, h) = (b[0] * s, b[1] * s, b[2] * s, b[3] * s);
+                    out.extend(model_box_to_scene([
+                        xc - 0.5 * (w - 1.0),
+                        yc - 0.5 * (h - 1.0),
+                        xc + 0.5 * (w - 1.0),
+                        yc + 0.5 * (h - 1.0),
+                    ]));
+                }
+            }
+            if let Some(bad) = out.iter().find(|x| !x.is_finite()) {
+                return Err(err(format!("the model produced {bad}")));
+            }
+            let score = match score {
+                Some(s) => s
+                    .into_data_async()
+                    .await
+                    .map_err(read)?
+                    .convert::<f32>()
+                    .try_into_vec::<f32>()
+                    .map_err(|e| err(format!("{e:?}")))?
+                    .first()
+                    .copied()
+                    .unwrap_or(f32::NAN),
+                None => f32::NAN,
+            };
+            let result = js_sys::Object::new();
+            js_sys::Reflect::set(
+                &result,
+                &"boxes".into(),
+                &Float32Array::from(out.as_slice()),
+            )?;
+            js_sys::Reflect::set(&result, &"score".into(), &JsValue::from_f64(score as f64))?;
+            js_sys::Reflect::set(
+                &result,
+                &"objects".into(),
+                &JsValue::from_f64(objects as f64),
+            )?;
+            drop(inner);
+            Ok(result.into())
+        })
+    }
+}
+
+/// The weights of a freshly initialised, untrained model of `preset` in rpin's format (for
+/// tests and placeholders).
+#[wasm_bindgen(js_name = untrainedWeights)]
+pub fn untrained_weights(preset_name: &str, seed: u32) -> Result<Vec<u8>, JsValue> {
+    let cfg = preset(preset_name)?;
+    let mut m = Rpin::new(&cfg, seed as u64, &Device::flex()).map_err(err)?;
+    weights::save_bytes(&mut m, BTreeMap::new()).map_err(err)
+}

@@ -1,3 +1,4 @@
+#![cfg(feature = "native")]
 //! The model against the official code: parity fixtures, parameter counts, and every kind of bad
 //! weights file.
 

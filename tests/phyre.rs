@@ -1,3 +1,4 @@
+#![cfg(feature = "native")]
 //! PHYRE ball-tier sandbox tests. Reference data: `tests/fixtures/` (subsets of
 //! PHYRE 0.2.2 Box2D output, Apache-2.0, see the fixtures' `meta`).
 

@@ -1,3 +1,4 @@
+#![cfg(feature = "native")]
 //! SimB checked against closed-form elastic physics, plus rendering and input validation.
 //! Measured figures are printed (run with `--nocapture` to see them).
 

@@ -1,3 +1,4 @@
+#![cfg(feature = "native")]
 //! `train` survives SIGINT at any moment: `--resume` continues from the saved step.
 
 use std::path::Path;

@@ -259,4 +259,110 @@ mod wasm {
         assert_eq!(web::f16_to_f32(0x7bff), 65504.0);
         assert!(web::f16_to_f32(0x7e00).is_nan());
     }
+
+    fn json(s: Result<String, JsValue>) -> serde_json::Value {
+        serde_json::from_str(&s.map_err(message).unwrap()).unwrap()
+    }
+
+    /// A valid action for `task`, found on a coarse grid.
+    fn valid_action(task: &str) -> (f32, f32, f32) {
+        for i in 0..20 {
+            for j in 0..20 {
+                let (x, y) = (0.05 + 0.045 * i as f32, 0.95 - 0.045 * j as f32);
+                if json(web::phyre_ball(task, x, y, 0.3))["valid"] == true {
+                    return (x, y, 0.3);
+                }
+            }
+        }
+        panic!("no valid action for {task}");
+    }
+
+    #[wasm_bindgen_test]
+    fn phyre_tasks_scenes_and_simulation() {
+        let t = json(web::phyre_tasks());
+        let templates = t["templates"].as_array().unwrap();
+        assert_eq!(templates.len(), 25);
+        let id = templates[0]["tasks"][0].as_str().unwrap().to_string();
+        let scene = json(web::phyre_scene(&id));
+        assert_eq!(scene["id"], id.as_str());
+        assert!(scene["bodies"].as_array().unwrap().len() >= 5);
+        let (x, y, r) = valid_action(&id);
+        let sim = json(web::phyre_simulate(&id, x, y, r, 6));
+        let status = sim["status"].as_str().unwrap();
+        assert!(status == "solved" || status == "not solved", "{status}");
+        let frames = sim["frames"].as_array().unwrap();
+        assert!(!frames.is_empty());
+        let objects = sim["objects"].as_array().unwrap().len();
+        let boxes = sim["boxes"].as_array().unwrap();
+        assert_eq!(boxes.len(), frames.len().div_ceil(10));
+        assert_eq!(boxes[0].as_array().unwrap().len(), objects);
+        // The same action gives the same run.
+        assert_eq!(sim, json(web::phyre_simulate(&id, x, y, r, 6)));
+        // Bad input: typed errors; impossible placements: a status.
+        assert!(web::phyre_scene("99999:999").is_err());
+        assert!(web::phyre_ball(&id, f32::NAN, 0.5, 0.5).is_err());
+        assert!(web::phyre_simulate(&id, 0.5, f32::INFINITY, 0.5, 6).is_err());
+        assert!(web::phyre_simulate(&id, x, y, r, 0).is_err());
+        assert!(web::phyre_simulate(&id, x, y, r, 7).is_err());
+        assert_eq!(json(web::phyre_ball(&id, 1.5, 0.5, 0.5))["valid"], false);
+        assert_eq!(
+            json(web::phyre_simulate(&id, 0.0, 0.0, 1.0, 6))["status"],
+            "invalid"
+        );
+    }
+
+    #[wasm_bindgen_test]
+    async fn phyre_prediction_with_an_untrained_small_model() {
+        let bytes = web::untrained_weights("phyre-small", 3)
+            .map_err(message)
+            .unwrap();
+        let model = Model::load_cpu(&bytes, "").map_err(message).unwrap();
+        assert_eq!(model.history_frames(), 1);
+        let id = json(web::phyre_tasks())["templates"][2]["tasks"][5]
+            .as_str()
+            .unwrap()
+            .to_string();
+        let (x, y, r) = valid_action(&id);
+        let objects = json(web::phyre_simulate(&id, x, y, r, 60))["objects"]
+            .as_array()
+            .unwrap()
+            .len();
+        let out = JsFuture::from(model.predict_phyre(&id, x, y, r, 10))
+            .await
+            .map_err(message)
+            .unwrap();
+        let boxes =
+            Float32Array::from(js_sys::Reflect::get(&out, &"boxes".into()).unwrap()).to_vec();
+        let score = js_sys::Reflect::get(&out, &"score".into())
+            .unwrap()
+            .as_f64()
+            .unwrap();
+        assert_eq!(boxes.len(), 10 * objects * 4);
+        assert!(boxes.iter().all(|v| v.is_finite()));
+        assert!((0.0..=1.0).contains(&score), "score {score}");
+        // Wrong inputs are errors, not panics.
+        assert!(JsFuture::from(model.predict_phyre(&id, 0.0, 0.0, 1.0, 10))
+            .await
+            .is_err());
+        assert!(JsFuture::from(model.predict_phyre("nope", x, y, r, 10))
+            .await
+            .is_err());
+        assert!(JsFuture::from(model.predict_phyre(&id, f32::NAN, y, r, 10))
+            .await
+            .is_err());
+        assert!(JsFuture::from(model.predict_phyre(&id, x, y, r, 0))
+            .await
+            .is_err());
+        // The classifier needs at least 9 steps.
+        assert!(JsFuture::from(model.predict_phyre(&id, x, y, r, 3))
+            .await
+            .is_err());
+        // A PHYRE model refuses a SimB table and the SimB model refuses PHYRE.
+        let (history, _) = scene_history(3, 1, 1);
+        assert!(resolve(model.predict_simb(&history, 3, 5)).await.is_err());
+        let simb = Model::load_cpu(WEIGHTS, "simb").unwrap();
+        assert!(JsFuture::from(simb.predict_phyre(&id, x, y, r, 10))
+            .await
+            .is_err());
+    }
 }

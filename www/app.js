@@ -1,10 +1,12 @@
 // The demo page: SimB billiards with live RPIN predictions. All compute runs in worker.js.
 import { Engine, manifest, median, webgpuAvailable } from "./client.js";
 import * as D from "./draw.js";
+import { setupPhyre } from "./phyre.js";
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
-if (params.has("bench")) location.replace("bench.html" + location.search.replace(/[?&]bench(=[^&]*)?/, "?").replace(/\?$/, ""));
+const BENCH = params.has("bench"); // ?bench opens the benchmark page
+if (BENCH) location.replace("bench.html" + location.search.replace(/[?&]bench(=[^&]*)?/, "?").replace(/\?$/, ""));
 
 const MAX_SPEED = 8; // px/frame the page lets the cue reach (the paper's shots use 2..6)
 const PULL_PER_SPEED = 4; // table pixels of pull-back per px/frame
@@ -115,10 +117,18 @@ function readHash() {
   if ([20, 40, 60, 96].includes(steps)) out.steps = steps;
   const v = (h.get("v") || "").split(",").map(Number);
   if (v.length === 2 && v.every(Number.isFinite) && Math.hypot(v[0], v[1]) <= MAX_SPEED + 1e-6) out.v = v;
+  if (/^\d{5}:\d{3}$/.test(h.get("task") || "")) out.task = h.get("task");
+  const a = (h.get("a") || "").split(",").map(Number);
+  if (a.length === 3 && a.every((x) => Number.isFinite(x) && x >= 0 && x <= 1)) out.a = a;
   return out;
 }
 
-function writeHash(withShot) {
+let phyre = null; // the PHYRE tab, once the build has it
+let phyreRun = false;
+let simbShot = false;
+
+function writeHash(withShot = simbShot) {
+  simbShot = withShot;
   const h = new URLSearchParams();
   h.set("mode", state.mode);
   if (S.scene) {
@@ -127,6 +137,7 @@ function writeHash(withShot) {
   }
   h.set("steps", S.steps);
   if (withShot) h.set("v", `${S.aim[0].toFixed(3)},${S.aim[1].toFixed(3)}`);
+  if (phyre) for (const [k, v] of Object.entries(phyre.hash(phyreRun))) h.set(k, v);
   const url = `${location.pathname}${location.search}#${h}`;
   if (url !== `${location.pathname}${location.search}${location.hash}`) history.replaceState(null, "", url);
 }
@@ -588,17 +599,19 @@ new ResizeObserver(() => {
 }).observe(canvas);
 
 for (const tab of document.querySelectorAll(".tabs button")) {
-  tab.onclick = () => setMode(tab.dataset.mode);
+  tab.onclick = () => setMode(tab.dataset.mode, readHash()).catch(showError);
 }
 
-function setMode(mode) {
-  if (mode === "phyre" && !(S.info && S.info.hasPhyre)) return;
+async function setMode(mode, h = {}) {
+  if (mode === "phyre" && !phyre) return;
+  if (mode !== "phyre" && mode !== "simb") return;
   state.mode = mode;
   for (const tab of document.querySelectorAll(".tabs button")) tab.setAttribute("aria-selected", String(tab.dataset.mode === mode));
   $("mode-simb").hidden = mode !== "simb";
   $("mode-phyre").hidden = mode !== "phyre";
-  writeHash(Boolean(S.shot));
-  redraw();
+  writeHash();
+  if (mode === "phyre") await phyre.activate(h);
+  else redraw();
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -734,7 +747,8 @@ async function applyHash() {
     S.aim = [...h.v];
     await fire();
   }
-  if (h.mode && h.mode !== state.mode) setMode(h.mode);
+  if (h.mode === "phyre" || state.mode === "phyre") await setMode(h.mode || state.mode, h);
+  else if (h.mode && h.mode !== state.mode) await setMode(h.mode, h);
 }
 
 function weightsUrl() {
@@ -742,6 +756,7 @@ function weightsUrl() {
 }
 
 async function main() {
+  if (BENCH) return;
   const t0 = performance.now();
   setProgress({ frac: 0, text: "Starting the compute worker…" });
   const [info, built] = await Promise.all([engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" }), manifest()]);
@@ -755,6 +770,20 @@ async function main() {
   const phyreTab = $("tab-phyre");
   phyreTab.disabled = !info.hasPhyre;
   phyreTab.title = info.hasPhyre ? "" : "The PHYRE sandbox is not part of this build yet";
+  if (info.hasPhyre) {
+    phyre = setupPhyre({
+      engine,
+      state,
+      showError,
+      showNotice,
+      params,
+      buildInfo: () => buildInfo,
+      onHash: (withRun) => {
+        phyreRun = withRun;
+        writeHash();
+      },
+    });
+  }
   const pref = ["cpu", "webgpu", "auto"].includes(params.get("backend")) ? params.get("backend") : "auto";
   $("backend").value = pref;
   showBackend();

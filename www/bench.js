@@ -29,6 +29,7 @@ async function main() {
   const n = Number(params.get("n")) || 50;
   const backends = ["cpu"];
   const last = {};
+  const built0 = await manifest();
   let gpuEngine = null;
   if (params.get("backend") !== "cpu") {
     try {
@@ -58,8 +59,11 @@ async function main() {
     out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3 } };
     last[b] = r.last;
     row(b, "SimB", r);
-    if (info.hasPhyre) {
+    const phyreUrl = params.get("phyre_weights") || (built0 && built0.weights && built0.weights.phyre);
+    if (info.hasPhyre && phyreUrl) {
       try {
+        status(`PHYRE on ${b}: loading the model…`);
+        await eng.call("phyreLoad", { weightsUrl: phyreUrl, backend: b });
         status(`PHYRE on ${b}: 20 predictions…`);
         const p = await eng.call("benchPhyre", { backend: b, n: 20, warm: 2 });
         out.backends[b].phyre_ms = p.median_ms;

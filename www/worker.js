@@ -125,6 +125,7 @@ async function init({ weightsUrl, presetName }) {
     config: JSON.parse(model.configJson()),
     historyFrames: model.historyFrames,
     hasPhyre: typeof wasm.phyreTasks === "function",
+    hasPhyreModel: false,
   };
 }
 
@@ -203,7 +204,68 @@ async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3, warmSte
   return { backend, n, steps, balls, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), times, last: last && Array.from(last) };
 }
 
+// PHYRE -----------------------------------------------------------------------------------------
+
+const phyreModels = {}; // backend -> Model
+let phyreInfo = null;
+
+async function phyreLoad({ weightsUrl, backend = "cpu" }) {
+  if (phyreModels[backend]) return phyreInfo;
+  const href = new URL(weightsUrl, self.location.href).href;
+  const bytes = await fetchBytes(href, "phyre weights");
+  let m;
+  try {
+    m = backend === "webgpu" ? await wasm.Model.loadWebgpu(bytes, "") : wasm.Model.loadCpu(bytes, "");
+  } catch (e) {
+    throw new Error(`the PHYRE weights ${href} cannot be used: ${e.message ?? e}`);
+  }
+  const config = JSON.parse(m.configJson());
+  if (config.input_size !== 1 || config.input_width !== 128) throw new Error(`${href} holds a '${config.name}' model, not a PHYRE one`);
+  phyreModels[backend] = m;
+  phyreInfo = { config, weightsBytes: bytes.length };
+  return phyreInfo;
+}
+
+async function phyreShot({ id, x, y, r, stride = 6, steps = 10, predict = true, backend = "cpu" }) {
+  const sim = JSON.parse(wasm.phyreSimulate(id, x, y, r, stride));
+  const out = { sim };
+  const m = phyreModels[backend] || phyreModels.cpu;
+  if (predict && m && sim.status !== "invalid") {
+    const t0 = performance.now();
+    const p = await m.predictPhyre(id, x, y, r, steps);
+    out.prediction = { boxes: p.boxes, score: p.score, objects: p.objects, ms: performance.now() - t0 };
+    return [out, [p.boxes.buffer]];
+  }
+  return out;
+}
+
+async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
+  const m = phyreModels[backend];
+  if (!m) throw new Error(`no PHYRE model on ${backend}`);
+  const ids = JSON.parse(wasm.phyreTasks()).templates.map((t) => t.tasks[0]);
+  const times = [];
+  for (let i = 0; i < warm + n; i++) {
+    const id = ids[i % ids.length];
+    let a = null;
+    for (let k = 0; k < 50 && !a; k++) {
+      const c = [((k * 37) % 50) / 50 + 0.01, 0.9 - ((k * 13) % 40) / 100, 0.3];
+      if (JSON.parse(wasm.phyreBall(id, ...c)).valid) a = c;
+    }
+    if (!a) continue;
+    const t0 = performance.now();
+    await m.predictPhyre(id, a[0], a[1], a[2], 10);
+    if (i >= warm) times.push(performance.now() - t0);
+  }
+  return { backend, n: times.length, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times) };
+}
+
 const OPS = {
+  phyreTasks: () => JSON.parse(wasm.phyreTasks()),
+  phyreScene: ({ id }) => JSON.parse(wasm.phyreScene(id)),
+  phyreBall: ({ id, x, y, r }) => JSON.parse(wasm.phyreBall(id, x, y, r)),
+  phyreShot,
+  phyreLoad,
+  benchPhyre,
   init,
   webgpu,
   scene: ({ balls, seed }) => JSON.parse(wasm.simbScene(balls, seed >>> 0)),

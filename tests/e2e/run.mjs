@@ -6,7 +6,7 @@
 // and with --disable-gpu (the CPU fallback must take over by itself). Screenshots go to
 // tests/e2e/out/. Exits non-zero on the first failed check.
 import { spawn, execFileSync } from "node:child_process";
-import { copyFileSync, existsSync, mkdirSync, mkdtempSync, writeFileSync } from "node:fs";
+import { copyFileSync, existsSync, mkdirSync, mkdtempSync, readdirSync, readFileSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { dirname, join } from "node:path";
 import { fileURLToPath } from "node:url";
@@ -34,12 +34,19 @@ function check(cond, msg) {
 
 async function startServer() {
   const env = { ...process.env };
-  if (!existsSync(join(repo, "weights", "simb.safetensors"))) {
-    const dir = mkdtempSync(join(tmpdir(), "rpin-weights-"));
+  const dir = mkdtempSync(join(tmpdir(), "rpin-weights-"));
+  const trained = join(repo, "weights", "simb.safetensors");
+  if (existsSync(trained)) copyFileSync(trained, join(dir, "simb.safetensors"));
+  else {
     copyFileSync(join(repo, "tests", "fixtures", "simb_seed0", "weights.safetensors"), join(dir, "simb.safetensors"));
-    env.RPIN_WEIGHTS_DIR = dir;
     log("weights/simb.safetensors is absent: serving the untrained fixture weights instead");
   }
+  // An untrained PHYRE model exercises the PHYRE prediction path (served as weights/phyre-test.safetensors).
+  const pkg = await import(join(repo, "pkg", "rpin.js"));
+  await pkg.default({ module_or_path: readFileSync(join(repo, "pkg", "rpin_bg.wasm")) });
+  if (typeof pkg.untrainedWeights === "function") writeFileSync(join(dir, "phyre-test.safetensors"), pkg.untrainedWeights("phyre-small", 1));
+  for (const f of readdirSync(join(repo, "weights")).filter((f) => f.endsWith(".safetensors") && !existsSync(join(dir, f)))) copyFileSync(join(repo, "weights", f), join(dir, f));
+  env.RPIN_WEIGHTS_DIR = dir;
   const child = spawn(process.execPath, [join(repo, "www", "serve.mjs"), "0"], { env, stdio: ["ignore", "pipe", "inherit"] });
   const url = await new Promise((ok, no) => {
     let buf = "";
@@ -94,6 +101,63 @@ function watchConsole(page, name) {
   return errors;
 }
 
+async function phyreChecks(context, name, r) {
+  const page = await context.newPage();
+  const errors = watchConsole(page, `${name}/phyre`);
+  const task = "00002:005";
+  await page.goto(`${server.url}?phyre_weights=weights/phyre-test.safetensors#mode=phyre&task=${task}`);
+  await waitReady(page);
+  await page.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.ready, null, { timeout: 30000 });
+  check(await page.evaluate(() => window.rpinState.mode === "phyre" && window.rpinState.phyre.taskId), `PHYRE tab opens task ${task} from the URL`);
+  const box = await page.locator("#phyre-canvas").boundingBox();
+  const hashBefore = await canvasHash(page, "phyre-canvas");
+  // Press high up in the scene (usually free), drag a little, release: the run starts.
+  let placed = false;
+  for (const [fx, fy] of [[0.5, 0.12], [0.3, 0.1], [0.7, 0.1], [0.2, 0.25], [0.8, 0.25], [0.5, 0.3]]) {
+    await page.mouse.move(box.x + fx * box.width, box.y + fy * box.height);
+    await page.mouse.down();
+    await page.mouse.move(box.x + fx * box.width + 6, box.y + fy * box.height + 3, { steps: 3 });
+    await page.waitForFunction(() => window.rpinState.phyre.valid !== null, null, { timeout: 10000 });
+    await page.waitForTimeout(150);
+    const valid = await page.evaluate(() => window.rpinState.phyre.valid);
+    await page.mouse.up();
+    if (valid) {
+      placed = true;
+      break;
+    }
+  }
+  check(placed, "PHYRE: the red ball is placed by dragging");
+  await page.waitForFunction(() => window.rpinState.phyre.lastSim, null, { timeout: 60000 });
+  await page.waitForTimeout(2500);
+  const ps = await page.evaluate(() => window.rpinState.phyre);
+  check(["solved", "not solved"].includes(ps.lastSim.status) && ps.lastSim.boxes.length > 1, `PHYRE: simulated (${ps.lastSim.status}, ${ps.lastSim.steps} steps)`);
+  check(ps.lastPrediction && ps.lastPrediction.boxes.length > 0 && ps.lastPrediction.boxes.every(Number.isFinite), `PHYRE: predicted boxes (untrained model, ${ps.lastPrediction && ps.lastPrediction.ms.toFixed(0)} ms, score ${ps.lastPrediction && ps.lastPrediction.score.toFixed(2)})`);
+  r.phyreMs = ps.lastPrediction.ms;
+  const verdict = await page.textContent("#phyre-verdict");
+  check(/Simulator: .*(Solved|Not solved)/.test(verdict) && /Model: \d+% success/.test(verdict), `PHYRE: verdict shown ("${verdict.trim()}")`);
+  check((await canvasHash(page, "phyre-canvas")) !== hashBefore, "PHYRE: canvas changed");
+  await page.screenshot({ path: join(out, `phyre-${name}.png`) });
+  // The link reproduces the run.
+  const link = page.url();
+  check(/task=/.test(link) && /a=/.test(link), `PHYRE: URL holds task and action (${link.split("#")[1]})`);
+  const p2 = await context.newPage();
+  await p2.goto(link);
+  await waitReady(p2);
+  await p2.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.lastSim, null, { timeout: 60000 });
+  const ps2 = await p2.evaluate(() => window.rpinState.phyre);
+  check(JSON.stringify(ps2.lastSim) === JSON.stringify(ps.lastSim) && JSON.stringify(ps2.action) === JSON.stringify(ps.action), "PHYRE: link reproduces the run");
+  // A ball that cannot go there says so.
+  await p2.goto(`${server.url}#mode=phyre&task=${task}&a=0.0000,0.0000,1.0000`);
+  await p2.reload();
+  await waitReady(p2);
+  await p2.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.valid === false, null, { timeout: 30000 });
+  const v2 = await p2.textContent("#phyre-verdict");
+  check(/cannot go there/.test(v2), `PHYRE: invalid placement explained ("${v2.trim()}")`);
+  await p2.close();
+  check(errors.length === 0, `PHYRE: no console errors ${errors.join(" | ")}`);
+  await page.close();
+}
+
 async function run(name, flags, { expectBackend, benchN }) {
   log(`=== run '${name}' (${flags.join(" ")})`);
   const browser = await chromium.launch({ executablePath: chromiumPath, headless: true, args: [...BASE_FLAGS, ...flags] });
@@ -103,6 +167,14 @@ async function run(name, flags, { expectBackend, benchN }) {
     const context = await browser.newContext({ viewport: { width: 1100, height: 900 }, deviceScaleFactor: 1 });
     const page = await context.newPage();
     const consoleErrors = watchConsole(page, name);
+    const phyreOn = await (async () => {
+      try {
+        const r = await fetch(`${server.url}pkg/rpin.js`);
+        return /phyreTasks/.test(await r.text());
+      } catch {
+        return false;
+      }
+    })();
     const query = "";
     const t0 = Date.now();
     await page.goto(`${server.url}${query}#mode=simb&balls=3&seed=1234&steps=20`);
@@ -249,6 +321,8 @@ async function run(name, flags, { expectBackend, benchN }) {
       await pg.close();
       log(`forced WebGPU check took ${((Date.now() - tg) / 1000).toFixed(0)} s`);
     }
+
+    if (phyreOn) await phyreChecks(context, name, r);
 
     // Benchmark page.
     const pb = await context.newPage();

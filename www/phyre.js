@@ -1,0 +1,487 @@
+// The PHYRE tab: task browser, place the red ball, simulate, compare RPIN's predicted boxes with
+// the simulator's, and the success verdict. Compute runs in the worker (see worker.js).
+import { SAFE, fit } from "./draw.js";
+
+const $ = (id) => document.getElementById(id);
+const SIZE = 256;
+const STRIDE = 6; // simulation frames every 6 steps (10 per second)
+const PER_SECOND = 60 / STRIDE;
+const STEPS = 10; // RPIN's PHYRE rollout: 10 frames at 1 fps
+
+/**
+ * ctx: {engine, state, showError, showNotice, onHash(withRun), buildInfo(), params}
+ * Returns {activate(hash), hash()}.
+ */
+export function setupPhyre(ctx) {
+  const { engine, state, showError } = ctx;
+  const P = {
+    templates: null,
+    task: null,
+    action: [0.5, 0.8, 0.5],
+    ball: null, // {valid, ball, reason}
+    shot: null, // {sim, prediction}
+    frame: 0,
+    playing: false,
+    dragging: false,
+    model: null, // {name, ...} once a PHYRE model is loaded
+    modelTried: false,
+    seq: 0,
+  };
+  const ps = (state.phyre = { ready: false, taskId: null, action: null, ballPx: null, valid: null, lastSim: null, lastPrediction: null, draws: 0 });
+  const canvas = $("phyre-canvas");
+
+  // -------------------------------------------------------------------------------------------
+  // Tasks.
+
+  async function loadTemplates() {
+    if (P.templates) return;
+    P.templates = (await engine.call("phyreTasks")).templates;
+    const sel = $("phyre-template");
+    sel.textContent = "";
+    for (const t of P.templates) {
+      const o = document.createElement("option");
+      o.value = t.id;
+      o.textContent = `${t.id}: ${t.description}`;
+      sel.append(o);
+    }
+  }
+
+  function fillTasks(templateId) {
+    const t = P.templates.find((x) => x.id === templateId) || P.templates[0];
+    $("phyre-template").value = t.id;
+    $("phyre-goal").textContent = t.description;
+    const sel = $("phyre-task");
+    sel.textContent = "";
+    for (const id of t.tasks) {
+      const o = document.createElement("option");
+      o.value = id;
+      o.textContent = id.split(":")[1];
+      sel.append(o);
+    }
+    return t;
+  }
+
+  async function openTask(id, action, run) {
+    const tpl = id.split(":")[0];
+    const t = fillTasks(tpl);
+    if (!t.tasks.includes(id)) id = t.tasks[0];
+    $("phyre-task").value = id;
+    P.task = await engine.call("phyreScene", { id });
+    P.seq++;
+    P.shot = null;
+    P.frame = 0;
+    pause();
+    ps.taskId = id;
+    ps.lastSim = null;
+    ps.lastPrediction = null;
+    if (action) P.action = [...action];
+    $("phyre-radius").value = String(P.action[2]);
+    await place();
+    ctx.onHash(false);
+    if (run) await runShot();
+    draw();
+  }
+
+  function allTaskIds() {
+    return P.templates.flatMap((t) => t.tasks);
+  }
+
+  function step(delta) {
+    const ids = allTaskIds();
+    const i = ids.indexOf(P.task.id);
+    openTask(ids[(i + delta + ids.length) % ids.length]).catch(showError);
+  }
+
+  // -------------------------------------------------------------------------------------------
+  // The red ball.
+
+  async function place() {
+    const [x, y, r] = P.action;
+    const res = await engine.call("phyreBall", { id: P.task.id, x, y, r });
+    P.ball = res;
+    ps.action = [...P.action];
+    ps.valid = res.valid;
+    const px = 30 * r + 2;
+    $("phyre-radius-label").textContent = `${Math.round(px)} px`;
+    $("phyre-ball").textContent = res.valid ? `(${res.ball.x}, ${res.ball.y}), radius ${res.ball.radius} px` : `cannot go here: ${res.reason}`;
+    updateBallPx();
+    draw();
+    return res;
+  }
+
+  function updateBallPx() {
+    const rect = canvas.getBoundingClientRect();
+    const [x, y] = P.action;
+    ps.ballPx = { x: ((x * 255) / SIZE) * rect.width, y: ((SIZE - y * 255) / SIZE) * rect.height };
+  }
+
+  function toAction(ev) {
+    const rect = canvas.getBoundingClientRect();
+    const sx = ((ev.clientX - rect.left) / rect.width) * SIZE;
+    const sy = SIZE - ((ev.clientY - rect.top) / rect.height) * SIZE;
+    const clamp = (v) => Math.min(1, Math.max(0, v));
+    return [clamp(sx / 255), clamp(sy / 255), P.action[2]];
+  }
+
+  let placing = null;
+  let placeAgain = false;
+  function requestPlace() {
+    if (placing) {
+      placeAgain = true;
+      return placing;
+    }
+    placing = place()
+      .catch(showError)
+      .finally(() => {
+        placing = null;
+        if (placeAgain) {
+          placeAgain = false;
+          requestPlace();
+        }
+      });
+    return placing;
+  }
+
+  // -------------------------------------------------------------------------------------------
+  // Simulation and prediction.
+
+  async function runShot() {
+    if (!P.task) return;
+    const res = await place();
+    if (!res.valid) {
+      $("phyre-verdict").textContent = `The red ball cannot go there (${res.reason}).`;
+      return;
+    }
+    const seq = ++P.seq;
+    const [x, y, r] = P.action;
+    $("phyre-verdict").textContent = "Simulating…";
+    ctx.onHash(true);
+    const shot = await engine.call("phyreShot", { id: P.task.id, x, y, r, stride: STRIDE, steps: STEPS, predict: Boolean(P.model) });
+    if (seq !== P.seq) return;
+    P.shot = shot;
+    ps.lastSim = { status: shot.sim.status, steps: shot.sim.steps, frames: shot.sim.frames.length, boxes: shot.sim.boxes };
+    ps.lastPrediction = shot.prediction ? { score: shot.prediction.score, ms: shot.prediction.ms, boxes: Array.from(shot.prediction.boxes), objects: shot.prediction.objects } : null;
+    verdict();
+    P.frame = 0;
+    play();
+  }
+
+  function verdict() {
+    const sim = P.shot.sim;
+    const box = $("phyre-verdict");
+    box.textContent = "";
+    const solved = sim.status === "solved";
+    const a = document.createElement("span");
+    a.className = solved ? "yes" : "no";
+    a.textContent = solved ? "✓ Solved" : "✗ Not solved";
+    box.append("Simulator: ", a, solved ? ` after ${(sim.steps / 60).toFixed(1)} s.` : " within 1000 steps.");
+    $("phyre-sim").textContent = `${sim.status}, ${sim.steps} steps`;
+    const p = P.shot.prediction;
+    if (p) {
+      $("phyre-pred").textContent = `${p.ms.toFixed(0)} ms (encode 1 + ${STEPS} steps)`;
+      if (Number.isFinite(p.score)) {
+        const yes = p.score >= 0.5;
+        const b = document.createElement("span");
+        b.className = yes === solved ? "yes" : "no";
+        b.textContent = `${Math.round(p.score * 100)}% success`;
+        box.append(" Model: ", b, yes === solved ? " (agrees)." : " (disagrees).");
+      }
+    }
+  }
+
+  // -------------------------------------------------------------------------------------------
+  // Playback.
+
+  let last = 0;
+  function play() {
+    if (!P.shot) return;
+    if (P.frame >= P.shot.sim.frames.length - 1) P.frame = 0;
+    P.playing = true;
+    $("phyre-play").textContent = "❚❚";
+    last = performance.now();
+    requestAnimationFrame(tick);
+  }
+  function pause() {
+    P.playing = false;
+    $("phyre-play").textContent = "▶";
+  }
+  function tick(now) {
+    if (!P.playing || !P.shot) return;
+    if (now - last >= 1000 / PER_SECOND / 2) {
+      // twice real time
+      last = now;
+      P.frame++;
+      if (P.frame >= P.shot.sim.frames.length - 1) {
+        P.frame = P.shot.sim.frames.length - 1;
+        pause();
+      }
+      draw();
+    }
+    if (P.playing) requestAnimationFrame(tick);
+  }
+
+  // -------------------------------------------------------------------------------------------
+  // Drawing.
+
+  let queued = false;
+  function draw() {
+    if (queued) return;
+    queued = true;
+    requestAnimationFrame(() => {
+      queued = false;
+      try {
+        paint();
+      } catch (e) {
+        showError(e);
+      }
+    });
+  }
+
+  function paint() {
+    const { ctx: g, w } = fit(canvas);
+    const s = w / SIZE;
+    g.fillStyle = "#fff";
+    g.fillRect(0, 0, w, w);
+    if (!P.task) return;
+    const X = (x) => x * s;
+    const Y = (y) => (SIZE - y) * s;
+    const shot = P.shot;
+    const frames = shot && shot.sim.frames;
+    const f = frames ? Math.min(P.frame, frames.length - 1) : -1;
+    const pose = (i) => (f >= 0 ? frames[f].slice(3 * i, 3 * i + 3) : null);
+    const goal = new Set(P.task.goal);
+    const bodies = [...P.task.bodies];
+    let ball = null;
+    if (shot && shot.sim.ball) ball = shot.sim.ball;
+    else if (P.ball && P.ball.valid) ball = P.ball.ball;
+    if (ball) bodies.push({ color: [240, 80, 60], dynamic: true, position: [ball.x, ball.y], angle: 0, shapes: [{ circle: ball.radius }], user: true });
+    bodies.forEach((b, i) => {
+      const p = pose(i) || [b.position[0], b.position[1], b.angle];
+      g.save();
+      g.translate(X(p[0]), Y(p[1]));
+      g.rotate(-p[2]);
+      g.fillStyle = `rgb(${b.color[0]},${b.color[1]},${b.color[2]})`;
+      for (const sh of b.shapes) {
+        g.beginPath();
+        if (sh.circle !== undefined) g.arc(0, 0, sh.circle * s, 0, Math.PI * 2);
+        else sh.polygon.forEach(([vx, vy], k) => (k ? g.lineTo(vx * s, -vy * s) : g.moveTo(vx * s, -vy * s)));
+        g.closePath();
+        g.fill();
+        if (goal.has(i)) {
+          g.strokeStyle = "#111";
+          g.lineWidth = Math.max(1, s * 0.8);
+          g.setLineDash([s * 2, s * 1.5]);
+          g.stroke();
+          g.setLineDash([]);
+        }
+      }
+      g.restore();
+    });
+    // The ball being placed (outline; red dashed when it cannot go there).
+    if (!shot && P.ball) {
+      const [ax, ay, ar] = P.action;
+      const r = 30 * ar + 2;
+      g.save();
+      g.lineWidth = Math.max(1.5, s * 0.7);
+      g.strokeStyle = P.ball.valid ? "#1b1b1b" : "#d40000";
+      if (!P.ball.valid) g.setLineDash([s * 2, s * 2]);
+      g.beginPath();
+      g.arc(X(ax * 255), Y(ay * 255), r * s, 0, Math.PI * 2);
+      g.stroke();
+      g.restore();
+    }
+    if (shot) paintBoxes(g, s, X, Y, f);
+    ps.draws++;
+    const t = f >= 0 ? f / PER_SECOND : 0;
+    $("phyre-scrub").max = String(frames ? frames.length - 1 : 0);
+    $("phyre-scrub").value = String(Math.max(0, f));
+    $("phyre-time").textContent = frames ? `${t.toFixed(1)} s` : "–";
+  }
+
+  /** Boxes at the current second: simulated (solid) and predicted (dashed), with trails. */
+  function paintBoxes(g, s, X, Y, f) {
+    const sim = P.shot.sim;
+    const pred = P.shot.prediction;
+    const n = sim.objects.length;
+    const sec = Math.min(Math.round(f / PER_SECOND), sim.boxes.length - 1);
+    const centre = (b) => [X((b[0] + b[2]) / 2), Y((b[1] + b[3]) / 2)];
+    for (let o = 0; o < n; o++) {
+      const col = SAFE[o % SAFE.length];
+      g.save();
+      g.lineWidth = Math.max(1.5, s * 0.6);
+      g.strokeStyle = col;
+      // Trails through the 1 fps boxes.
+      g.globalAlpha = 0.55;
+      g.beginPath();
+      sim.boxes.slice(0, sec + 1).forEach((fb, j) => {
+        const [cx, cy] = centre(fb[o]);
+        if (j) g.lineTo(cx, cy);
+        else g.moveTo(cx, cy);
+      });
+      g.stroke();
+      if (pred && sec >= 1) {
+        g.setLineDash([s * 2.5, s * 1.5]);
+        g.beginPath();
+        let [cx, cy] = centre(sim.boxes[0][o]);
+        g.moveTo(cx, cy);
+        for (let j = 0; j < Math.min(sec, STEPS); j++) {
+          const b = pred.boxes.subarray((j * pred.objects + o) * 4, (j * pred.objects + o) * 4 + 4);
+          [cx, cy] = centre(b);
+          g.lineTo(cx, cy);
+        }
+        g.stroke();
+      }
+      g.globalAlpha = 1;
+      g.setLineDash([]);
+      const b = sim.boxes[sec][o];
+      g.strokeRect(X(b[0]), Y(b[3]), (b[2] - b[0]) * s, (b[3] - b[1]) * s);
+      if (pred && sec >= 1 && sec <= STEPS) {
+        const j = sec - 1;
+        const q = pred.boxes.subarray((j * pred.objects + o) * 4, (j * pred.objects + o) * 4 + 4);
+        g.setLineDash([s * 2.5, s * 1.5]);
+        g.strokeRect(X(q[0]), Y(q[3]), (q[2] - q[0]) * s, (q[3] - q[1]) * s);
+      }
+      g.restore();
+    }
+  }
+
+  // -------------------------------------------------------------------------------------------
+  // Input.
+
+  canvas.addEventListener("pointerdown", (ev) => {
+    if (!P.task) return;
+    ev.preventDefault();
+    canvas.focus({ preventScroll: true });
+    canvas.setPointerCapture(ev.pointerId);
+    P.dragging = true;
+    P.seq++;
+    P.shot = null;
+    pause();
+    $("phyre-hint").classList.add("gone");
+    P.action = toAction(ev);
+    requestPlace();
+  });
+  canvas.addEventListener("pointermove", (ev) => {
+    if (!P.dragging) return;
+    P.action = toAction(ev);
+    requestPlace();
+  });
+  canvas.addEventListener("pointerup", async (ev) => {
+    if (!P.dragging) return;
+    P.dragging = false;
+    if (canvas.hasPointerCapture(ev.pointerId)) canvas.releasePointerCapture(ev.pointerId);
+    P.action = toAction(ev);
+    await placing;
+    runShot().catch(showError);
+  });
+  canvas.addEventListener("pointercancel", () => (P.dragging = false));
+
+  function onKey(ev) {
+    if (state.mode !== "phyre" || !P.task) return;
+    const tag = ev.target && ev.target.tagName;
+    if (["INPUT", "SELECT", "TEXTAREA", "BUTTON"].includes(tag)) return;
+    const d = (ev.shiftKey ? 0.5 : 2) / 255;
+    const a = P.action;
+    switch (ev.key) {
+      case "ArrowLeft": a[0] = Math.max(0, a[0] - d); break;
+      case "ArrowRight": a[0] = Math.min(1, a[0] + d); break;
+      case "ArrowUp": a[1] = Math.min(1, a[1] + d); break;
+      case "ArrowDown": a[1] = Math.max(0, a[1] - d); break;
+      case "+": case "=": a[2] = Math.min(1, a[2] + 0.05); $("phyre-radius").value = String(a[2]); break;
+      case "-": a[2] = Math.max(0, a[2] - 0.05); $("phyre-radius").value = String(a[2]); break;
+      case "Enter": case " ":
+        ev.preventDefault();
+        runShot().catch(showError);
+        return;
+      case "r": case "R":
+        P.seq++;
+        P.shot = null;
+        pause();
+        draw();
+        return;
+      default:
+        return;
+    }
+    ev.preventDefault();
+    P.seq++;
+    P.shot = null;
+    pause();
+    requestPlace();
+  }
+  document.addEventListener("keydown", onKey);
+
+  $("phyre-template").onchange = () => {
+    const t = P.templates.find((x) => x.id === $("phyre-template").value);
+    openTask(t.tasks[0]).catch(showError);
+  };
+  $("phyre-task").onchange = () => openTask($("phyre-task").value).catch(showError);
+  $("phyre-prev").onclick = () => step(-1);
+  $("phyre-next").onclick = () => step(1);
+  $("phyre-random").onclick = () => {
+    const ids = allTaskIds();
+    openTask(ids[Math.floor(Math.random() * ids.length)]).catch(showError);
+  };
+  $("phyre-radius").oninput = () => {
+    P.action[2] = Number($("phyre-radius").value);
+    P.seq++;
+    P.shot = null;
+    pause();
+    requestPlace();
+  };
+  $("phyre-play").onclick = () => (P.playing ? pause() : P.shot ? play() : runShot().catch(showError));
+  $("phyre-scrub").oninput = () => {
+    pause();
+    P.frame = Number($("phyre-scrub").value);
+    draw();
+  };
+  new ResizeObserver(() => {
+    updateBallPx();
+    draw();
+  }).observe(canvas);
+
+  // -------------------------------------------------------------------------------------------
+  // Model: a PHYRE model loads the first time the tab opens, when one is available.
+
+  async function loadModel() {
+    if (P.modelTried) return;
+    P.modelTried = true;
+    const url = ctx.params.get("phyre_weights") || (ctx.buildInfo() && ctx.buildInfo().weights && ctx.buildInfo().weights.phyre);
+    const note = $("phyre-note");
+    if (!url) {
+      $("phyre-model").textContent = "none";
+      note.textContent = "No PHYRE model weights in this build: the tab shows the simulator's ground truth only.";
+      return;
+    }
+    $("phyre-model").textContent = "loading…";
+    try {
+      const m = await engine.call("phyreLoad", { weightsUrl: url });
+      P.model = m;
+      $("phyre-model").textContent = `${m.config.name} (${(m.weightsBytes / 1e6).toFixed(1)} MB, CPU)`;
+      note.textContent = m.config.seq_picked_states.length ? "" : "This model has no success classifier: the verdict is the simulator's.";
+    } catch (e) {
+      $("phyre-model").textContent = "failed";
+      ctx.showNotice(`The PHYRE model could not be loaded: ${e.message}`);
+    }
+  }
+
+  return {
+    async activate(h) {
+      await loadTemplates();
+      await loadModel();
+      const id = h.task || (P.task && P.task.id) || P.templates[0].tasks[0];
+      const same = P.task && P.task.id === id;
+      if (!same || h.a) await openTask(id, h.a, Boolean(h.a));
+      else draw();
+      ps.ready = true;
+    },
+    hash(withRun) {
+      const out = {};
+      if (P.task) out.task = P.task.id;
+      if (withRun) out.a = P.action.map((v) => v.toFixed(4)).join(",");
+      return out;
+    },
+    get running() {
+      return Boolean(P.shot);
+    },
+  };
+}
