@@ -2,7 +2,7 @@
 # Builds the page's wasm packages (SIMD128 on; no tool downloads anything):
 #   pkg/         the CPU backend (burn flex), which the page always loads;
 #   pkg/webgpu/  the same plus the WebGPU backend (burn-wgpu), fetched by the page only when the
-#                browser offers a WebGPU adapter. RPIN_WEB_GPU=0 skips it.
+#                browser offers a WebGPU adapter. Opt-in (RPIN_WEB_GPU=1): the WebGPU build is not verified yet.
 # and pkg/build.json, which tells the page what was built. Honours CARGO_TARGET_DIR.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,7 +22,7 @@ build pkg web \
   CARGO_PROFILE_RELEASE_LTO="${RPIN_WEB_LTO:-fat}" CARGO_PROFILE_RELEASE_CODEGEN_UNITS="${RPIN_WEB_CGU:-1}"
 
 webgpu=null
-if [ "${RPIN_WEB_GPU:-1}" != 0 ]; then
+if [ "${RPIN_WEB_GPU:-0}" != 0 ]; then
   build pkg/webgpu web,webgpu
   webgpu='"pkg/webgpu"'
 fi
