@@ -752,15 +752,16 @@ async function applyHash() {
 }
 
 function weightsUrl() {
-  return params.get("weights") || "./weights/simb.safetensors";
+  return params.get("weights") || (buildInfo && buildInfo.weights && buildInfo.weights.simb) || "./weights/simb.safetensors";
 }
 
 async function main() {
   if (BENCH) return;
   const t0 = performance.now();
   setProgress({ frac: 0, text: "Starting the compute worker…" });
-  const [info, built] = await Promise.all([engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" }), manifest()]);
-  buildInfo = built || { webgpu: info.hasWebgpu ? "pkg" : null };
+  buildInfo = await manifest();
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
+  buildInfo = buildInfo || { webgpu: info.hasWebgpu ? "pkg" : null };
   S.info = info;
   state.timings.initMs = performance.now() - t0;
   state.backend = "cpu";

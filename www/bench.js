@@ -23,13 +23,13 @@ async function main() {
     onProgress: (m) => status(`loading ${m.what}: ${(m.loaded / 1e6).toFixed(1)} MB`),
     onFatal: (m) => fail(m),
   });
-  const weightsUrl = () => params.get("weights") || "./weights/simb.safetensors";
+  const built0 = await manifest();
+  const weightsUrl = () => params.get("weights") || (built0 && built0.weights && built0.weights.simb) || "./weights/simb.safetensors";
   const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
   Object.assign(out, { version: info.version, simd: info.simd, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
   const backends = ["cpu"];
   const last = {};
-  const built0 = await manifest();
   let gpuEngine = null;
   if (params.get("backend") !== "cpu") {
     try {
