@@ -26,12 +26,7 @@ pub fn read_io(bytes: &[u8]) -> Result<HashMap<String, IoTensor>, String> {
         let shape = v.shape().to_vec();
         let raw = v.data();
         let t = match v.dtype() {
-            Dtype::F32 => IoTensor::F32(
-                shape,
-                raw.chunks_exact(4)
-                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                    .collect(),
-            ),
+            Dtype::F32 => IoTensor::F32(shape, crate::model::weights::f32s_le(raw)),
             Dtype::I64 => IoTensor::I64(
                 shape,
                 raw.chunks_exact(8)

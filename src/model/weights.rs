@@ -54,6 +54,13 @@ fn is_counter(name: &str) -> bool {
     name.ends_with("num_batches_tracked")
 }
 
+/// Little-endian float32 bytes as values.
+pub fn f32s_le(raw: &[u8]) -> Vec<f32> {
+    raw.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
 /// Reads a safetensors file into host tensors. Integer tensors (BatchNorm's
 /// `num_batches_tracked`) are skipped; float16/64 are widened or narrowed to f32.
 pub fn read_safetensors(
@@ -68,10 +75,7 @@ pub fn read_safetensors(
     for (name, view) in st.tensors() {
         let raw = view.data();
         let data: Vec<f32> = match view.dtype() {
-            Dtype::F32 => raw
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
+            Dtype::F32 => f32s_le(raw),
             Dtype::F64 => raw
                 .chunks_exact(8)
                 .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
