@@ -2,7 +2,8 @@
 # Builds the page's wasm packages (SIMD128 on; no tool downloads anything):
 #   pkg/         the CPU backend (burn flex), which the page always loads;
 #   pkg/webgpu/  the same plus the WebGPU backend (burn-wgpu), fetched by the page only when the
-#                browser offers a WebGPU adapter. RPIN_WEB_GPU=0 skips it.
+#                browser offers a WebGPU adapter. Opt-in (RPIN_WEB_GPU=1): it adds a long
+#                compile (cubecl, wgpu) and a 27 MB download.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
@@ -23,7 +24,7 @@ build pkg web \
   CARGO_PROFILE_RELEASE_LTO="${RPIN_WEB_LTO:-fat}" CARGO_PROFILE_RELEASE_CODEGEN_UNITS="${RPIN_WEB_CGU:-1}"
 
 webgpu=null
-if [ "${RPIN_WEB_GPU:-1}" != 0 ]; then
+if [ "${RPIN_WEB_GPU:-0}" = 1 ]; then
   build pkg/webgpu web,webgpu
   webgpu='"pkg/webgpu"'
 else
@@ -60,6 +61,7 @@ fi
 # RPIN_WEB_F16=1: the page loads a float16 copy of the SimB weights (half the download; the
 # predicted centres move by about 0.01 px).
 simb_weights=$([ -f weights/simb.safetensors ] && echo '"weights/simb.safetensors"' || echo null)
+rm -f pkg/simb.f16.safetensors
 if [ "${RPIN_WEB_F16:-0}" = 1 ] && [ -f weights/simb.safetensors ]; then
   node --input-type=module - weights/simb.safetensors pkg/simb.f16.safetensors <<'JS'
 import { readFileSync, writeFileSync } from "node:fs";

@@ -516,7 +516,7 @@ pub fn phyre_scene(task_id: &str) -> Result<String, JsValue> {
     Ok(serde_json::json!({
         "id": t.task_id, "template": t.template_id, "description": t.description,
         "goal": [t.goal.body1, t.goal.body2], "solvable": t.has_solutions,
-        "bodies": bodies, "size": phyre::SCENE_SIZE,
+        "bodies": bodies, "size": phyre::SCENE_SIZE, "red": phyre::Color::Red.rgb(),
     })
     .to_string())
 }

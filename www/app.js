@@ -88,6 +88,7 @@ function setProgress(p) {
 
 const loaded = { wasm: [0, 0], weights: [0, 0] };
 function onProgress(m) {
+  if (state.ready || !(m.what in loaded)) return; // later downloads report in their own panels
   loaded[m.what] = [m.loaded, m.total || m.loaded];
   const l = loaded.wasm[0] + loaded.weights[0];
   const t = Math.max(loaded.wasm[1], 1) + Math.max(loaded.weights[1], 1);

@@ -31,9 +31,9 @@ export class Engine {
     if (!m) return;
     if (m.type === "progress") return this.onProgress(m);
     if (m.type === "panic") return this.#die(`the wasm module panicked: ${m.message}`);
-    const p = this.pending.get(m.id);
+    const p = this.pending.get(m.rid);
     if (!p) return;
-    this.pending.delete(m.id);
+    this.pending.delete(m.rid);
     if (m.ok) p.resolve(m.result);
     else p.reject(new Error(m.error));
   }
@@ -44,7 +44,7 @@ export class Engine {
     const id = this.nextId++;
     return new Promise((resolve, reject) => {
       this.pending.set(id, { resolve, reject });
-      this.worker.postMessage({ id, op, ...args });
+      this.worker.postMessage({ rid: id, op, args });
     });
   }
 

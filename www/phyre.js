@@ -1,6 +1,6 @@
 // The PHYRE tab: task browser, place the red ball, simulate, compare RPIN's predicted boxes with
 // the simulator's, and the success verdict. Compute runs in the worker (see worker.js).
-import { SAFE, fit } from "./draw.js";
+import { fit } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const SIZE = 256;
@@ -147,6 +147,8 @@ export function setupPhyre(ctx) {
 
   async function runShot() {
     if (!P.task) return;
+    // The action as the link writes it, so that a shared link reruns exactly this.
+    P.action = P.action.map((v) => Number(v.toFixed(4)));
     const res = await place();
     if (!res.valid) {
       $("phyre-verdict").textContent = `The red ball cannot go there (${res.reason}).`;
@@ -155,6 +157,7 @@ export function setupPhyre(ctx) {
     const seq = ++P.seq;
     const [x, y, r] = P.action;
     $("phyre-verdict").textContent = "Simulating…";
+    $("phyre-hint").classList.add("gone");
     ctx.onHash(true);
     const shot = await engine.call("phyreShot", { id: P.task.id, x, y, r, stride: STRIDE, steps: STEPS, predict: Boolean(P.model) });
     if (seq !== P.seq) return;
@@ -254,7 +257,7 @@ export function setupPhyre(ctx) {
     let ball = null;
     if (shot && shot.sim.ball) ball = shot.sim.ball;
     else if (P.ball && P.ball.valid) ball = P.ball.ball;
-    if (ball) bodies.push({ color: [240, 80, 60], dynamic: true, position: [ball.x, ball.y], angle: 0, shapes: [{ circle: ball.radius }], user: true });
+    if (ball) bodies.push({ color: P.task.red || [240, 80, 60], dynamic: true, position: [ball.x, ball.y], angle: 0, shapes: [{ circle: ball.radius }], user: true });
     bodies.forEach((b, i) => {
       const p = pose(i) || [b.position[0], b.position[1], b.angle];
       g.save();
@@ -305,8 +308,12 @@ export function setupPhyre(ctx) {
     const n = sim.objects.length;
     const sec = Math.min(Math.round(f / PER_SECOND), sim.boxes.length - 1);
     const centre = (b) => [X((b[0] + b[2]) / 2), Y((b[1] + b[3]) / 2)];
+    const bodies = P.task.bodies;
     for (let o = 0; o < n; o++) {
-      const col = SAFE[o % SAFE.length];
+      const bi = sim.objects[o];
+      const c = bi < bodies.length ? bodies[bi].color : P.task.red || [240, 80, 60];
+      // The object's own colour, darkened so that it reads on white.
+      const col = `rgb(${c.map((v) => Math.round(v * 0.6)).join(",")})`;
       g.save();
       g.lineWidth = Math.max(1.5, s * 0.6);
       g.strokeStyle = col;
@@ -335,6 +342,9 @@ export function setupPhyre(ctx) {
       g.setLineDash([]);
       const b = sim.boxes[sec][o];
       g.strokeRect(X(b[0]), Y(b[3]), (b[2] - b[0]) * s, (b[3] - b[1]) * s);
+      g.fillStyle = col;
+      g.font = `600 ${Math.max(10, 5 * s)}px system-ui, sans-serif`;
+      g.fillText(String(o + 1), X(b[0]) + 2, Y(b[3]) - 3);
       if (pred && sec >= 1 && sec <= STEPS) {
         const j = sec - 1;
         const q = pred.boxes.subarray((j * pred.objects + o) * 4, (j * pred.objects + o) * 4 + 4);

@@ -1,5 +1,5 @@
 // The compute side of the page: owns the wasm module, the simulator and the models, so the
-// page's thread only draws. Requests are {id, op, ...}; replies are {id, ok, result | error}.
+// page's thread only draws. Requests are {rid, op, args}; replies are {rid, ok, result | error}.
 // Unsolicited messages: {type: "progress", what, loaded, total}, {type: "panic", message}.
 
 let wasm = null; // the pkg module namespace
@@ -275,27 +275,27 @@ const OPS = {
 };
 
 self.onmessage = async (ev) => {
-  const { id, op, ...args } = ev.data || {};
+  const { rid, op, args = {} } = ev.data || {};
   if (panicked) {
-    post({ id, ok: false, error: `the wasm module stopped after a panic: ${panicked}` });
+    post({ rid, ok: false, error: `the wasm module stopped after a panic: ${panicked}` });
     return;
   }
   const fn = OPS[op];
   if (!fn) {
-    post({ id, ok: false, error: `unknown request '${op}'` });
+    post({ rid, ok: false, error: `unknown request '${op}'` });
     return;
   }
   if (op !== "init" && !wasm) {
-    post({ id, ok: false, error: "the wasm module is not loaded" });
+    post({ rid, ok: false, error: "the wasm module is not loaded" });
     return;
   }
   try {
     const r = await fn(args);
-    if (Array.isArray(r) && r.length === 2 && Array.isArray(r[1])) post({ id, ok: true, result: r[0] }, r[1]);
-    else post({ id, ok: true, result: r });
+    if (Array.isArray(r) && r.length === 2 && Array.isArray(r[1])) post({ rid, ok: true, result: r[0] }, r[1]);
+    else post({ rid, ok: true, result: r });
   } catch (e) {
     const msg = panicked ? `the wasm module panicked: ${panicked}` : e && e.message ? e.message : String(e);
-    post({ id, ok: false, error: msg });
+    post({ rid, ok: false, error: msg });
   }
 };
 

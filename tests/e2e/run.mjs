@@ -104,7 +104,7 @@ function watchConsole(page, name) {
 async function phyreChecks(context, name, r) {
   const page = await context.newPage();
   const errors = watchConsole(page, `${name}/phyre`);
-  const task = "00002:005";
+  const task = "00002:026";
   await page.goto(`${server.url}?phyre_weights=weights/phyre-test.safetensors#mode=phyre&task=${task}`);
   await waitReady(page);
   await page.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.ready, null, { timeout: 30000 });
@@ -322,18 +322,16 @@ async function run(name, flags, { expectBackend, benchN }) {
       log(`forced WebGPU check took ${((Date.now() - tg) / 1000).toFixed(0)} s`);
     }
 
-    // The PHYRE tab is still being finished (its checks time out waiting for the tab under load):
-    // they run only when asked for, and say so otherwise.
-    if (phyreOn && process.env.RPIN_E2E_PHYRE === "1") await phyreChecks(context, name, r);
-    else log(`${name}: PHYRE browser checks skipped (set RPIN_E2E_PHYRE=1 to run them)`);
+    if (phyreOn) await phyreChecks(context, name, r);
+    else log(`${name}: this build has no PHYRE tab; PHYRE checks skipped`);
 
     // Benchmark page.
     const pb = await context.newPage();
     const benchErrors = watchConsole(pb, `${name}/bench`);
-    await pb.goto(`${server.url}bench.html?n=${benchN}&backend=cpu`);
+    await pb.goto(`${server.url}bench.html?n=${benchN}&backend=cpu${phyreOn && benchN >= 50 ? "&phyre_weights=weights/phyre-test.safetensors" : ""}`);
     await pb.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
     const bench = await pb.evaluate(() => window.rpinBench);
-    check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}`);
+    check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}${bench.phyre_ms ? `, PHYRE (untrained phyre-small) ${bench.phyre_ms.toFixed(1)} ms` : ""}`);
     r.bench = bench;
     for (const [b, v] of Object.entries(bench.backends)) log(`bench ${b}: SimB median ${v.simb_ms.toFixed(1)} ms${v.phyre_ms ? `, PHYRE ${v.phyre_ms.toFixed(1)} ms` : ""}`);
     await pb.screenshot({ path: join(out, `bench-${name}.png`), fullPage: true });
