@@ -18,7 +18,7 @@ step "cargo test"
 cargo test --release
 
 step "wasm-pack test --node"
-RUSTFLAGS="-C target-feature=+simd128" wasm-pack test --node --release --mode no-install -- --no-default-features --features web
+RUSTFLAGS="-C target-feature=+simd128" wasm-pack test --node --release --mode no-install -- --no-default-features --features web --test web
 
 if [ -f tests/e2e/run.mjs ]; then
   step "browser test"

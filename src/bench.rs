@@ -1,14 +1,35 @@
-//! Timings for `rpin bench model` and `rpin bench train`.
+//! Timings for `rpin bench model` and `rpin bench train`; the model timings also run in wasm
+//! (`benchModel` in the page's module, `scripts/bench-wasm.mjs` under Node).
 
+#[cfg(feature = "native")]
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 
-use crate::data::simb::{fill_batch, to_device, SimbSet, TRAIN_SEED};
-use crate::model::loss::loss;
 use crate::model::{Batch, Rpin, RpinConfig};
-use crate::sim::simb::SimbConfig;
-use crate::train::{optim, step_windows};
+
+/// Milliseconds on a monotonic clock (`performance.now()` in wasm, where std has no clock).
+fn now_ms() -> f64 {
+    #[cfg(target_arch = "wasm32")]
+    {
+        use wasm_bindgen::JsCast;
+        js_sys::Reflect::get(&js_sys::global(), &"performance".into())
+            .ok()
+            .and_then(|p| p.dyn_into::<web_sys::Performance>().ok())
+            .map(|p| p.now())
+            .unwrap_or_else(js_sys::Date::now)
+    }
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        use std::sync::OnceLock;
+        static START: OnceLock<std::time::Instant> = OnceLock::new();
+        START
+            .get_or_init(std::time::Instant::now)
+            .elapsed()
+            .as_secs_f64()
+            * 1e3
+    }
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
@@ -62,17 +83,17 @@ pub fn model_times(
     let mut full = Vec::new();
     let mut one = Vec::new();
     for _ in 0..reps + 1 {
-        let t0 = Instant::now();
+        let t0 = now_ms();
         sync(model.encode(&batch, false, None));
-        enc.push(t0.elapsed().as_secs_f64() * 1e3);
-        let t0 = Instant::now();
+        enc.push(now_ms() - t0);
+        let t0 = now_ms();
         let out = model.forward(&batch, 1, false, None)?;
         sync(out.boxes);
-        one.push(t0.elapsed().as_secs_f64() * 1e3);
-        let t0 = Instant::now();
+        one.push(now_ms() - t0);
+        let t0 = now_ms();
         let out = model.forward(&batch, steps, false, None)?;
         sync(out.boxes);
-        full.push(t0.elapsed().as_secs_f64() * 1e3);
+        full.push(now_ms() - t0);
     }
     let (e, o, f) = (median(enc), median(one), median(full));
     Ok(ModelTimes {
@@ -82,6 +103,7 @@ pub fn model_times(
     })
 }
 
+#[cfg(feature = "native")]
 pub struct TrainTimes {
     pub samples_per_s: f64,
     pub data_ms: f64,
@@ -91,7 +113,13 @@ pub struct TrainTimes {
 }
 
 /// Training-step timings on SimB batches of `batch` samples.
+#[cfg(feature = "native")]
 pub fn train_times(cfg: &RpinConfig, batch: usize, steps: u64) -> Result<TrainTimes, String> {
+    use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
+    use crate::data::to_device;
+    use crate::model::loss::loss;
+    use crate::sim::simb::SimbConfig;
+    use crate::train::{optim, step_windows};
     let device = Device::flex().autodiff();
     let mut model = Rpin::new(cfg, 0, &device)?;
     let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);

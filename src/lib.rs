@@ -10,7 +10,6 @@ pub mod plan;
 pub mod render;
 pub mod sim;
 
-#[cfg(feature = "native")]
 pub mod bench;
 #[cfg(feature = "native")]
 pub mod parity;

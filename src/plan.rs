@@ -6,7 +6,8 @@ use burn::tensor::Device;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::simb::{fill_batch, to_device, SimbSet};
+use crate::data::simb::{fill_batch, SimbSet};
+use crate::data::to_device;
 use crate::model::Rpin;
 use crate::sim::simb::{initial_state, simulate, video_seed, SimbConfig, SimbVideo};
 use crate::sim::SimError;
@@ -171,4 +172,167 @@ impl PlanResult {
             self.tasks, self.target_random, self.hit_random, self.target_model, self.hit_model
         )
     }
+}
+
+/// AUCCESS (PHYRE's metric): with `s_k` = 1 when a solving action came within the first `k`
+/// attempts, `sum_k w_k s_k / sum_k w_k` over k = 1..=`max`, `w_k = ln(k + 1) - ln(k)`.
+pub fn auccess(first_solved: Option<usize>, max: usize) -> f64 {
+    let w = |k: usize| ((k + 1) as f64).ln() - (k as f64).ln();
+    let total: f64 = (1..=max).map(w).sum();
+    match first_solved {
+        Some(a) if a <= max => (a..=max).map(w).sum::<f64>() / total,
+        _ => 0.0,
+    }
+}
+
+/// Model inputs for red balls placed on one PHYRE task: the first frame and the objects'
+/// boxes, one sample per ball (`k = 1`).
+pub fn phyre_inputs(
+    task: &crate::sim::phyre::PhyreTask,
+    balls: &[crate::sim::phyre::UserBall],
+    objects: usize,
+    device: &Device,
+) -> crate::model::Batch {
+    use crate::render::phyre::{model_input, rpin_objects, MODEL_SIZE};
+    use crate::sim::phyre::scene_with_ball;
+    let (mut images, mut boxes, mut valid) = (Vec::new(), Vec::new(), Vec::new());
+    for &ball in balls {
+        let bodies = scene_with_ball(task, Some(ball));
+        images.extend(model_input(&bodies));
+        let objs = rpin_objects(&bodies);
+        for o in 0..objects {
+            let obj = objs.get(o);
+            boxes.extend(obj.map_or([0.0; 4], |o| o.box_xyxy));
+            valid.push(if obj.is_some_and(|o| o.visible) {
+                1.0
+            } else {
+                0.0
+            });
+        }
+    }
+    let images = burn::tensor::Tensor::from_data(
+        burn::tensor::TensorData::new(images, [balls.len(), 1, 3, MODEL_SIZE, MODEL_SIZE]),
+        device,
+    );
+    crate::model::Batch::new(images, &boxes, &valid, objects)
+}
+
+/// The classifier's success probability for each ball, `batch` balls per forward pass.
+pub fn score_balls(
+    model: &Rpin,
+    task: &crate::sim::phyre::PhyreTask,
+    balls: &[crate::sim::phyre::UserBall],
+    batch: usize,
+    device: &Device,
+    mut progress: impl FnMut(usize),
+) -> Result<Vec<f32>, String> {
+    if !model.cfg.has_classifier() {
+        return Err(format!(
+            "the '{}' model has no success classifier",
+            model.cfg.name
+        ));
+    }
+    let steps = model.cfg.min_rollouts_for_classifier().max(1);
+    let mut out = Vec::with_capacity(balls.len());
+    for chunk in balls.chunks(batch.max(1)) {
+        let b = phyre_inputs(task, chunk, model.cfg.max_num_objs, device);
+        let o = model.forward(&b, steps, false, None)?;
+        let s = o.score.ok_or("the model gave no success score")?;
+        out.extend(
+            s.into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .map_err(|e| format!("{e:?}"))?,
+        );
+        progress(out.len());
+    }
+    Ok(out)
+}
+
+/// One method's PHYRE planning result.
+pub struct PhyrePlanRow {
+    pub name: String,
+    pub auccess: f64,
+    /// Tasks solved within the attempt budget.
+    pub solved: f64,
+}
+
+/// AUCCESS of ranking `candidates` valid actions of each task by the classifier, against a
+/// seeded random ranking of the same actions; each ranking is tried in the simulator in order,
+/// up to `attempts` actions.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_phyre(
+    model: &Rpin,
+    task_ids: &[String],
+    candidates: usize,
+    attempts: usize,
+    batch: usize,
+    seed: u64,
+    device: &Device,
+    mut progress: impl FnMut(usize, usize),
+) -> Result<Vec<PhyrePlanRow>, String> {
+    use crate::sim::phyre::{default_actions, load_tasks, place_ball, simulate, Status};
+    use rand::seq::SliceRandom;
+    let tasks = load_tasks().map_err(|e| e.to_string())?;
+    let (mut model_sum, mut random_sum) = (0.0, 0.0);
+    let (mut model_solved, mut random_solved) = (0usize, 0usize);
+    for (ti, id) in task_ids.iter().enumerate() {
+        let task = tasks.get(id).map_err(|e| e.to_string())?;
+        let mut actions = Vec::new();
+        let mut balls = Vec::new();
+        for &a in default_actions() {
+            if actions.len() >= candidates {
+                break;
+            }
+            if let Ok(b) = place_ball(task, a).map_err(|e| e.to_string())? {
+                actions.push(a);
+                balls.push(b);
+            }
+        }
+        let scores = score_balls(model, task, &balls, batch, device, |_| {})?;
+        let mut by_model: Vec<usize> = (0..actions.len()).collect();
+        by_model.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+        let mut by_chance = by_model.clone();
+        by_chance.sort();
+        by_chance.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ ti as u64));
+        let mut verdicts: Vec<Option<bool>> = vec![None; actions.len()];
+        let mut first_solved = |order: &[usize]| -> Result<Option<usize>, String> {
+            for (k, &i) in order.iter().take(attempts).enumerate() {
+                let solved = match verdicts[i] {
+                    Some(v) => v,
+                    None => {
+                        let out = simulate(task, Some(actions[i]), 1, false)
+                            .map_err(|e| e.to_string())?;
+                        let v = out.status == Status::Solved;
+                        verdicts[i] = Some(v);
+                        v
+                    }
+                };
+                if solved {
+                    return Ok(Some(k + 1));
+                }
+            }
+            Ok(None)
+        };
+        let m = first_solved(&by_model)?;
+        let r = first_solved(&by_chance)?;
+        model_sum += auccess(m, attempts);
+        random_sum += auccess(r, attempts);
+        model_solved += m.is_some() as usize;
+        random_solved += r.is_some() as usize;
+        progress(ti + 1, task_ids.len());
+    }
+    let n = task_ids.len().max(1) as f64;
+    Ok(vec![
+        PhyrePlanRow {
+            name: "rpin".into(),
+            auccess: 100.0 * model_sum / n,
+            solved: 100.0 * model_solved as f64 / n,
+        },
+        PhyrePlanRow {
+            name: "random".into(),
+            auccess: 100.0 * random_sum / n,
+            solved: 100.0 * random_solved as f64 / n,
+        },
+    ])
 }

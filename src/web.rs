@@ -451,7 +451,7 @@ fn simb_outputs(
 // ---------------------------------------------------------------------------------------------
 // PHYRE (ball tier). Scene coordinates: pixels of the 256x256 scene, y up, as the sandbox.
 
-use crate::render::phyre::{model_input, rpin_objects, MODEL_SIZE};
+use crate::render::phyre::{rpin_objects, MODEL_SIZE};
 use crate::sim::phyre::{self as phyre, Action, Invalid, PhyreTask, Shape, Status};
 
 fn phyre_task(task_id: &str) -> Result<&'static PhyreTask, JsValue> {
@@ -627,33 +627,14 @@ fn phyre_outputs(
         Ok(b) => b,
         Err(i) => return Err(err(format!("invalid action: {}", invalid_reason(i)))),
     };
-    let bodies = phyre::scene_with_ball(t, Some(ball));
-    let objs = rpin_objects(&bodies);
-    if objs.is_empty() {
+    let objects = rpin_objects(&phyre::scene_with_ball(t, Some(ball))).len();
+    if objects == 0 {
         return Err(err("the scene has no object to predict"));
     }
-    // Pairs need two objects: pad with an invalid copy of the first.
-    let o = objs.len().max(2);
-    let mut boxes = Vec::with_capacity(o * 4);
-    let mut valid = Vec::with_capacity(o);
-    for i in 0..o {
-        let ob = &objs[i.min(objs.len() - 1)];
-        boxes.extend(ob.box_xyxy);
-        valid.push(if i < objs.len() && ob.visible {
-            1.0
-        } else {
-            0.0
-        });
-    }
-    let device = model.device();
-    let n = MODEL_SIZE;
-    let images = Tensor::<5>::from_data(
-        TensorData::new(model_input(&bodies), [1, 1, 3, n, n]),
-        &device,
-    );
-    let batch = Batch::new(images, &boxes, &valid, o);
+    // Padded to the model's object count, as in training.
+    let batch = crate::plan::phyre_inputs(t, &[ball], c.max_num_objs, &model.device());
     let out = model.forward(&batch, steps, false, None).map_err(err)?;
-    Ok((out.boxes, out.score, objs.len()))
+    Ok((out.boxes, out.score, objects.min(c.max_num_objs)))
 }
 
 #[wasm_bindgen]
@@ -726,6 +707,80 @@ impl Model {
             Ok(result.into())
         })
     }
+}
+
+/// The first `n` valid candidate actions of PHYRE's default set on a task, flat
+/// `[x, y, r, ball x, ball y, ball radius]` per action (the action in [0, 1], the ball in scene
+/// pixels).
+#[wasm_bindgen(js_name = phyreCandidates)]
+pub fn phyre_candidates(task_id: &str, n: usize) -> Result<Float32Array, JsValue> {
+    let t = phyre_task(task_id)?;
+    let mut out = Vec::with_capacity(n * 6);
+    for &a in phyre::default_actions() {
+        if out.len() >= n * 6 {
+            break;
+        }
+        if let Ok(b) = phyre::place_ball(t, a).map_err(err)? {
+            out.extend([a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32]);
+        }
+    }
+    Ok(Float32Array::from(out.as_slice()))
+}
+
+/// PHYRE's verdict on an action, without recording frames: `"solved"`, `"not solved"` or
+/// `"invalid"`.
+#[wasm_bindgen(js_name = phyreStatus)]
+pub fn phyre_status(task_id: &str, x: f32, y: f32, r: f32) -> Result<String, JsValue> {
+    let t = phyre_task(task_id)?;
+    let out = phyre::simulate(t, Some(phyre_action(x, y, r)?), 60, false).map_err(err)?;
+    Ok(match out.status {
+        Status::Solved => "solved",
+        Status::NotSolved => "not solved",
+        Status::InvalidInput => "invalid",
+    }
+    .into())
+}
+
+#[wasm_bindgen]
+impl Model {
+    /// The success classifier's probability for each action of `actions` (flat `[x, y, r]`
+    /// triples, all valid on the task), in one batch.
+    #[wasm_bindgen(js_name = scorePhyre)]
+    pub fn score_phyre(&self, task_id: &str, actions: &[f32]) -> Result<Float32Array, JsValue> {
+        let t = phyre_task(task_id)?;
+        if actions.len() % 3 != 0 {
+            return Err(err("actions must be [x, y, r] triples"));
+        }
+        let mut balls = Vec::with_capacity(actions.len() / 3);
+        for c in actions.chunks_exact(3) {
+            match phyre::place_ball(t, phyre_action(c[0], c[1], c[2])?).map_err(err)? {
+                Ok(b) => balls.push(b),
+                Err(i) => return Err(err(format!("invalid action: {}", invalid_reason(i)))),
+            }
+        }
+        let model = &self.inner.model;
+        let scores =
+            crate::plan::score_balls(model, t, &balls, balls.len(), &model.device(), |_| {})
+                .map_err(err)?;
+        Ok(Float32Array::from(scores.as_slice()))
+    }
+}
+
+/// Batch-1 timings of an untrained `preset` model on the CPU backend, as `rpin bench model`
+/// measures them natively: JSON `{"backbone_ms", "step_ms", "rollout_ms", "steps"}`.
+#[wasm_bindgen(js_name = benchModel)]
+pub fn bench_model(preset_name: &str, steps: usize, reps: usize) -> Result<String, JsValue> {
+    if steps == 0 || steps > MAX_STEPS || reps == 0 {
+        return Err(err(format!(
+            "steps must be in 1..={MAX_STEPS} and reps positive"
+        )));
+    }
+    let t = crate::bench::model_times(&preset(preset_name)?, steps, reps, &Device::flex())
+        .map_err(err)?;
+    Ok(serde_json::json!({
+        "backbone_ms": t.backbone_ms, "step_ms": t.step_ms, "rollout_ms": t.rollout_ms, "steps": steps,
+    })
+    .to_string())
 }
 
 /// The weights of a freshly initialised, untrained model of `preset` in rpin's format (for

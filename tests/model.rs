@@ -211,3 +211,38 @@ fn forward_rejects_bad_inputs_with_errors() {
         .expect("wrong history length must fail");
     assert!(e.contains("history frames"), "{e}");
 }
+
+/// Large batches run the SimB interaction networks as unrolled matrices, small ones as convs:
+/// both must give the same predictions.
+#[test]
+fn unrolled_and_conv_interaction_paths_agree() {
+    use rpin::data::simb::{fill_batch, SimbSet};
+    use rpin::data::to_device;
+    use rpin::sim::simb::SimbConfig;
+    let d = Device::flex();
+    let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
+    let model = load_bytes(&official, Some(&RpinConfig::simb()), &d).unwrap();
+    let set = SimbSet::generate(&SimbConfig::with_balls(3), 8, 77).unwrap();
+    let windows: Vec<(usize, usize)> = (0..8).map(|v| (v, 3 * v)).collect();
+    let (k, t) = (4, 6);
+    let predict = |w: &[(usize, usize)]| -> Vec<f32> {
+        let hb = fill_batch(&set, w, &[], k, t, 3);
+        let (b, _) = to_device(&hb, &d);
+        let out = model.forward(&b, t, false, None).unwrap();
+        out.boxes
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()
+    };
+    let whole = predict(&windows); // 24 state rows: unrolled
+    let single: Vec<f32> = windows.iter().flat_map(|w| predict(&[*w])).collect(); // 3 rows: conv
+    assert_eq!(whole.len(), single.len());
+    let diff = whole
+        .iter()
+        .zip(&single)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    eprintln!("max |unrolled - conv| = {diff:.2e}");
+    assert!(diff < 1e-4, "paths differ by {diff}");
+}

@@ -7,6 +7,22 @@ const SIZE = 256;
 const STRIDE = 6; // simulation frames every 6 steps (10 per second)
 const PER_SECOND = 60 / STRIDE;
 const STEPS = 10; // RPIN's PHYRE rollout: 10 frames at 1 fps
+const SOLVE_CANDIDATES = 300; // the first valid ones of PHYRE's default action set
+const SOLVE_BATCH = 20;
+const SOLVE_ATTEMPTS = 100; // AUCCESS counts up to 100 attempts
+
+// AUCCESS of one task solved at attempt `a` (weights ln(k + 1) - ln(k), k = 1..100).
+const auccess = (a) => (a > SOLVE_ATTEMPTS ? 0 : (Math.log(SOLVE_ATTEMPTS + 1) - Math.log(a)) / Math.log(SOLVE_ATTEMPTS + 1));
+
+// Viridis (readable with every common colour-vision deficiency), 0 -> dark purple, 1 -> yellow.
+const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
+function heatColor(v) {
+  const x = Math.min(1, Math.max(0, v)) * (VIRIDIS.length - 1);
+  const i = Math.min(VIRIDIS.length - 2, Math.floor(x));
+  const t = x - i;
+  const c = VIRIDIS[i].map((a, k) => Math.round(a + (VIRIDIS[i + 1][k] - a) * t));
+  return `rgb(${c.join(",")})`;
+}
 
 /**
  * ctx: {engine, state, showError, showNotice, onHash(withRun), buildInfo(), params}
@@ -26,6 +42,7 @@ export function setupPhyre(ctx) {
     model: null, // {name, ...} once a PHYRE model is loaded
     modelTried: false,
     seq: 0,
+    heat: null, // {id, c: candidates (6 floats each), scores, n: scored so far}
   };
   const ps = (state.phyre = { ready: false, taskId: null, action: null, ballPx: null, valid: null, lastSim: null, lastPrediction: null, draws: 0 });
   const canvas = $("phyre-canvas");
@@ -66,7 +83,11 @@ export function setupPhyre(ctx) {
     const t = fillTasks(tpl);
     if (!t.tasks.includes(id)) id = t.tasks[0];
     $("phyre-task").value = id;
+    if (solving) solving.cancelled = true;
+    P.heat = null;
+    $("phyre-solve-status").textContent = "";
     P.task = await engine.call("phyreScene", { id });
+    $("phyre-solve").disabled = !canSolve();
     P.seq++;
     P.shot = null;
     P.frame = 0;
@@ -258,6 +279,8 @@ export function setupPhyre(ctx) {
     if (shot && shot.sim.ball) ball = shot.sim.ball;
     else if (P.ball && P.ball.valid) ball = P.ball.ball;
     if (ball) bodies.push({ color: P.task.red || [240, 80, 60], dynamic: true, position: [ball.x, ball.y], angle: 0, shapes: [{ circle: ball.radius }], user: true });
+    const heat = !shot && P.heat && P.heat.id === P.task.id ? P.heat : null;
+    $("phyre-heat-legend").hidden = !heat;
     bodies.forEach((b, i) => {
       const p = pose(i) || [b.position[0], b.position[1], b.angle];
       g.save();
@@ -280,6 +303,18 @@ export function setupPhyre(ctx) {
       }
       g.restore();
     });
+    // The classifier's success probability at each scored candidate's ball centre.
+    if (heat) {
+      for (let j = 0; j < heat.n; j++) {
+        const [bx, by] = heat.c.subarray(j * 6 + 3, j * 6 + 5);
+        g.beginPath();
+        g.arc(X(bx), Y(by), Math.max(2.5, s * 2.2), 0, Math.PI * 2);
+        g.fillStyle = heatColor(heat.scores[j]);
+        g.globalAlpha = 0.85;
+        g.fill();
+        g.globalAlpha = 1;
+      }
+    }
     // The ball being placed (outline; red dashed when it cannot go there).
     if (!shot && P.ball) {
       const [ax, ay, ar] = P.action;
@@ -450,6 +485,92 @@ export function setupPhyre(ctx) {
   }).observe(canvas);
 
   // -------------------------------------------------------------------------------------------
+  // Solve with the model: score candidate actions with the success classifier (batched, with
+  // progress, cancellable), then try them in rank order in the simulator, as AUCCESS counts.
+
+  let solving = null; // {cancelled}
+  const canSolve = () => Boolean(P.model && P.model.config.seq_picked_states.length && P.task);
+
+  async function solve() {
+    if (!canSolve() || solving) return;
+    const job = (solving = { cancelled: false });
+    const id = P.task.id;
+    const bar = $("phyre-solve-progress");
+    const status = $("phyre-solve-status");
+    $("phyre-solve").disabled = true;
+    $("phyre-solve-cancel").hidden = false;
+    bar.hidden = false;
+    bar.value = 0;
+    const S = (ps.solve = { taskId: id, candidates: 0, scored: 0, attempts: 0, solved: false, auccess: 0, done: false, cancelled: false, scoreMs: 0 });
+    P.seq++;
+    P.shot = null;
+    pause();
+    try {
+      const c = await engine.call("phyreCandidates", { id, n: SOLVE_CANDIDATES });
+      const n = c.length / 6;
+      S.candidates = n;
+      if (!n) throw new Error("this task has no valid candidate action");
+      const scores = new Float32Array(n);
+      P.heat = { id, c, scores, n: 0 };
+      const t0 = performance.now();
+      for (let i = 0; i < n; i += SOLVE_BATCH) {
+        if (job.cancelled) return;
+        const m = Math.min(SOLVE_BATCH, n - i);
+        const actions = new Float32Array(3 * m);
+        for (let k = 0; k < m; k++) actions.set(c.subarray((i + k) * 6, (i + k) * 6 + 3), 3 * k);
+        const r = await engine.call("phyreScore", { id, actions });
+        if (job.cancelled) return;
+        scores.set(r.scores, i);
+        P.heat.n = S.scored = i + m;
+        bar.value = (0.5 * (i + m)) / n;
+        status.textContent = `Scoring candidate actions with the classifier: ${i + m} / ${n}`;
+        draw();
+      }
+      S.scoreMs = performance.now() - t0;
+      const order = [...Array(n).keys()].sort((a, b) => scores[b] - scores[a]);
+      const tries = Math.min(SOLVE_ATTEMPTS, n);
+      for (let k = 0; k < tries; k++) {
+        if (job.cancelled) return;
+        const j = order[k];
+        const [x, y, r] = c.subarray(j * 6, j * 6 + 3);
+        const verdict = await engine.call("phyreStatus", { id, x, y, r });
+        S.attempts = k + 1;
+        bar.value = 0.5 + (0.5 * (k + 1)) / tries;
+        status.textContent = `Attempt ${k + 1}: predicted ${Math.round(100 * scores[j])}% success, simulator: ${verdict}`;
+        if (verdict === "solved") {
+          S.solved = true;
+          S.auccess = auccess(k + 1);
+          P.action = [x, y, r].map((v) => Number(v.toFixed(4)));
+          break;
+        }
+      }
+      S.done = true;
+      const took = `Scoring ${n} actions took ${(S.scoreMs / 1000).toFixed(1)} s.`;
+      status.textContent = S.solved
+        ? `Solved at attempt ${S.attempts} (AUCCESS for this task ${(100 * S.auccess).toFixed(1)}). ${took}`
+        : `Not solved in ${S.attempts} attempts (AUCCESS 0). ${took}`;
+      if (S.solved && !job.cancelled) {
+        $("phyre-radius").value = String(P.action[2]);
+        await runShot();
+      }
+    } finally {
+      if (job.cancelled) {
+        S.cancelled = true;
+        status.textContent = "Cancelled.";
+      }
+      if (solving === job) solving = null;
+      $("phyre-solve").disabled = !canSolve();
+      $("phyre-solve-cancel").hidden = true;
+      bar.hidden = true;
+      draw();
+    }
+  }
+  $("phyre-solve").onclick = () => solve().catch(showError);
+  $("phyre-solve-cancel").onclick = () => {
+    if (solving) solving.cancelled = true;
+  };
+
+  // -------------------------------------------------------------------------------------------
   // Model: a PHYRE model loads the first time the tab opens, when one is available.
 
   async function loadModel() {
@@ -468,6 +589,8 @@ export function setupPhyre(ctx) {
       P.model = m;
       $("phyre-model").textContent = `${m.config.name} (${(m.weightsBytes / 1e6).toFixed(1)} MB, CPU)`;
       note.textContent = m.config.seq_picked_states.length ? "" : "This model has no success classifier: the verdict is the simulator's.";
+      $("phyre-solve").disabled = !canSolve();
+      $("phyre-solve").title = canSolve() ? `Rank ${SOLVE_CANDIDATES} candidate actions by the classifier, then try the best in the simulator` : "This model has no success classifier";
     } catch (e) {
       $("phyre-model").textContent = "failed";
       ctx.showNotice(`The PHYRE model could not be loaded: ${e.message}`);

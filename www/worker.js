@@ -259,7 +259,25 @@ async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
   return { backend, n: times.length, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times) };
 }
 
+// Solve with the model: candidates, one scored batch, one real attempt (the page loops, so it
+// can show progress and cancel between calls).
+function phyreCandidates({ id, n }) {
+  const c = wasm.phyreCandidates(id, n);
+  return [c, [c.buffer]];
+}
+
+function phyreScore({ id, actions, backend = "cpu" }) {
+  const m = phyreModels[backend] || phyreModels.cpu;
+  if (!m) throw new Error("no PHYRE model is loaded");
+  const t0 = performance.now();
+  const scores = m.scorePhyre(id, actions);
+  return [{ scores, ms: performance.now() - t0 }, [scores.buffer]];
+}
+
 const OPS = {
+  phyreCandidates,
+  phyreScore,
+  phyreStatus: ({ id, x, y, r }) => wasm.phyreStatus(id, x, y, r),
   phyreTasks: () => JSON.parse(wasm.phyreTasks()),
   phyreScene: ({ id }) => JSON.parse(wasm.phyreScene(id)),
   phyreBall: ({ id, x, y, r }) => JSON.parse(wasm.phyreBall(id, x, y, r)),

@@ -59,22 +59,45 @@ enum Cmd {
         #[arg(long, default_value_t = 1e-4)]
         tolerance: f32,
     },
-    /// Plan with the model (SimB: Target State and Hitting).
+    /// Plan with the model (SimB: Target State and Hitting; PHYRE: AUCCESS of the classifier's
+    /// ranking).
     Plan {
+        /// simb or phyre (any PHYRE weights with a success classifier).
         #[arg(long, default_value = "simb")]
         config: String,
         #[arg(long)]
         weights: PathBuf,
+        /// SimB tasks per table row; PHYRE fold-0 test tasks (spread evenly over the 500).
         #[arg(long, default_value_t = 20)]
         tasks: usize,
         #[arg(long, default_value_t = 4000)]
         seed: u64,
+        /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
+        #[arg(long, default_value = "ball_within_template")]
+        setup: String,
+        /// PHYRE: candidate actions ranked per task (the first valid ones of PHYRE's 10k).
+        #[arg(long, default_value_t = 200)]
+        candidates: usize,
+        /// PHYRE: simulator attempts per task (AUCCESS uses 100).
+        #[arg(long, default_value_t = 100)]
+        attempts: usize,
+        #[arg(long, default_value_t = 50)]
+        batch: usize,
     },
     /// The paper's prediction tables for trained weights.
     Eval {
-        /// simb (Table 1 on SimB, Table 3 on SimB-5).
+        /// simb (Table 1 on SimB, Table 3 on SimB-5) or phyre (Table 2 on PHYRE-W or -C).
         #[arg(long, default_value = "simb")]
         config: String,
+        /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
+        #[arg(long, default_value = "ball_within_template")]
+        setup: String,
+        /// PHYRE: fold-0 test tasks simulated (0: all 500).
+        #[arg(long, default_value_t = 100)]
+        tasks: usize,
+        /// PHYRE: where the simulated test samples are cached.
+        #[arg(long, default_value = "runs/data")]
+        cache: PathBuf,
         #[arg(long)]
         weights: PathBuf,
         /// Test videos (the paper protocol uses 1,000).
@@ -319,6 +342,9 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
         Cmd::Eval {
             config,
+            setup,
+            tasks,
+            cache,
             weights,
             videos,
             per_video,
@@ -326,6 +352,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         } => {
             if videos == 0 || per_video == 0 || batch == 0 {
                 return Err("--videos, --per-video and --batch must be positive".into());
+            }
+            if config.starts_with("phyre") {
+                print!(
+                    "{}",
+                    eval_phyre(&weights, &setup, tasks, &cache, batch, &device)?
+                );
+                return Ok(ExitCode::SUCCESS);
             }
             print!(
                 "{}",
@@ -341,14 +374,28 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             weights,
             tasks,
             seed,
+            setup,
+            candidates,
+            attempts,
+            batch,
         } => {
-            if !config.starts_with("simb") {
-                return Err(format!(
-                    "plan --config {config}: only SimB planning is available in this build"
-                ));
-            }
             if tasks == 0 {
                 return Err("--tasks must be positive".into());
+            }
+            if config.starts_with("phyre") {
+                if candidates == 0 || attempts == 0 || batch == 0 {
+                    return Err("--candidates, --attempts and --batch must be positive".into());
+                }
+                print!(
+                    "{}",
+                    plan_phyre(
+                        &weights, &setup, tasks, candidates, attempts, batch, seed, &device
+                    )?
+                );
+                return Ok(ExitCode::SUCCESS);
+            }
+            if !config.starts_with("simb") {
+                return Err(format!("plan --config {config}: expected simb or phyre"));
             }
             let model = load_weights(&weights, &preset(&config)?, &device)?;
             print!(
@@ -389,6 +436,108 @@ fn backend_device(name: &str) -> Result<Device, String> {
 fn load_weights(path: &Path, expect: &RpinConfig, device: &Device) -> Result<Rpin, String> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
     rpin::model::weights::load_bytes(&bytes, Some(expect), device).map_err(|e| io_err(path, e))
+}
+
+/// PHYRE weights of any size: the file's own config decides, and it must be a PHYRE model.
+fn load_phyre_weights(path: &Path, device: &Device) -> Result<Rpin, String> {
+    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
+    let model =
+        rpin::model::weights::load_bytes(&bytes, None, device).map_err(|e| io_err(path, e))?;
+    if !model.cfg.name.starts_with("phyre") {
+        return Err(format!(
+            "{}: holds a '{}' model, not a PHYRE one",
+            path.display(),
+            model.cfg.name
+        ));
+    }
+    Ok(model)
+}
+
+fn eval_phyre(
+    weights: &Path,
+    setup: &str,
+    tasks: usize,
+    cache: &Path,
+    batch: usize,
+    device: &Device,
+) -> Result<String, String> {
+    use rpin::data::phyre::{GenSettings, PhyreSet};
+    let model = load_phyre_weights(weights, device)?;
+    // The paper's protocol: T = 5 seconds in training, errors on [0, T] and [T, 2T].
+    let t = 5;
+    let mut g = GenSettings::new(setup, "test", 2 * t + 1);
+    g.max_tasks = tasks;
+    std::fs::create_dir_all(cache).map_err(|e| io_err(cache, e))?;
+    let path = cache.join(format!("phyre-{setup}-test-{tasks}t-{}s.bin", 2 * t + 1));
+    let set = PhyreSet::load_or_generate(&path, &g, |d, n| {
+        eprint!("\rsimulating test tasks: {d}/{n}")
+    })
+    .map_err(|e| e.to_string())?;
+    eprintln!();
+    let total = set.samples.len();
+    let rows = rpin::eval::phyre::rows(&model, &set, 2 * t, batch, device, |d| {
+        eprint!("\rpredicting: {d}/{total} samples")
+    })?;
+    eprintln!();
+    let name = if setup.contains("cross") {
+        "PHYRE-C"
+    } else {
+        "PHYRE-W"
+    };
+    let caption = format!(
+        "{name} fold 0: error x1000 of normalised box centres, {total} simulations ({:.0}% solved) \
+         of the first {} test tasks, k=1, T={t} s, model '{}'",
+        100.0 * set.solved_fraction(),
+        if tasks == 0 { 500 } else { tasks },
+        model.cfg.name
+    );
+    Ok(rpin::eval::simb::table(&rows, t, &caption))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn plan_phyre(
+    weights: &Path,
+    setup: &str,
+    tasks: usize,
+    candidates: usize,
+    attempts: usize,
+    batch: usize,
+    seed: u64,
+    device: &Device,
+) -> Result<String, String> {
+    let model = load_phyre_weights(weights, device)?;
+    let test = rpin::sim::phyre::fold0(setup)
+        .map_err(|e| e.to_string())?
+        .test;
+    let n = tasks.min(test.len());
+    let ids: Vec<String> = (0..n).map(|i| test[i * test.len() / n].clone()).collect();
+    let rows = rpin::plan::plan_phyre(
+        &model,
+        &ids,
+        candidates,
+        attempts,
+        batch,
+        seed,
+        device,
+        |d, total| eprint!("\rPHYRE planning: {d}/{total} tasks"),
+    )?;
+    eprintln!();
+    let name = if setup.contains("cross") {
+        "PHYRE-C"
+    } else {
+        "PHYRE-W"
+    };
+    let mut out = format!(
+        "{name} fold 0: AUCCESS x100 over {attempts} attempts, {n} test tasks spread over the \
+         split's {}, {candidates} candidate actions per task (the first valid ones of PHYRE's \
+         10k), model '{}'\n\n| method | AUCCESS | solved within {attempts} (%) |\n| --- | ---: | ---: |\n",
+        test.len(),
+        model.cfg.name
+    );
+    for r in rows {
+        out += &format!("| {} | {:.2} | {:.1} |\n", r.name, r.auccess, r.solved);
+    }
+    Ok(out)
 }
 
 fn eval_simb(

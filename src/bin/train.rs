@@ -41,12 +41,20 @@ struct Args {
     pred_size_train: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, default_value_t = 1000)]
-    train_videos: usize,
-    #[arg(long, default_value_t = 100)]
-    val_videos: usize,
+    /// SimB: training videos. PHYRE: fold-0 train tasks used (0: all 1600).
+    #[arg(long)]
+    train_videos: Option<usize>,
+    /// SimB: validation videos. PHYRE: fold-0 dev tasks used (0: all 400).
+    #[arg(long)]
+    val_videos: Option<usize>,
+    /// PHYRE evaluation setup: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
+    #[arg(long, default_value = "ball_within_template")]
+    setup: String,
     #[arg(long, default_value = "runs/default")]
     out: PathBuf,
+    /// Start from these weights (an rpin or official weights file) instead of random ones.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Continue from OUT/checkpoint.safetensors.
     #[arg(long)]
     resume: bool,
@@ -107,6 +115,7 @@ fn main() -> ExitCode {
     if let Some(v) = a.pred_size_train {
         model.pred_size_train = v;
     }
+    let phyre = model.name.starts_with("phyre");
     let batch = model.solver.batch_size;
     if batch == 0 || a.steps == 0 {
         eprintln!("train: error: --batch and --steps must be positive");
@@ -118,8 +127,14 @@ fn main() -> ExitCode {
         steps: a.steps,
         batch,
         seed: a.seed,
-        train_videos: a.train_videos,
-        val_videos: a.val_videos,
+        train_videos: a.train_videos.unwrap_or(if phyre { 0 } else { 1000 }),
+        val_videos: a.val_videos.unwrap_or(if phyre { 16 } else { 100 }),
+        setup: if phyre {
+            a.setup.clone()
+        } else {
+            String::new()
+        },
+        init: a.init.clone(),
     };
     let stop = Arc::new(AtomicBool::new(false));
     {

@@ -1,10 +1,7 @@
 //! SimB samples as the official `SimB` dataset builds them: k input frames with their boxes,
 //! then T target boxes in normalised (xc, yc, w, h), with the official flip augmentation.
 
-use burn::tensor::{Device, Tensor, TensorData};
-
-use crate::model::loss::Targets;
-use crate::model::Batch;
+use super::HostBatch;
 use crate::render::{render_simb_f32, simb_boxes};
 use crate::sim::simb::{generate, video_seed, SimbConfig, SimbVideo};
 use crate::sim::SimError;
@@ -41,25 +38,6 @@ impl SimbSet {
         }
         out
     }
-}
-
-/// One batch on the host, ready for `Tensor::from_data`.
-#[derive(Default, Clone)]
-pub struct HostBatch {
-    pub batch: usize,
-    pub k: usize,
-    pub t: usize,
-    pub objects: usize,
-    pub height: usize,
-    pub width: usize,
-    /// `[B, k, 3, H, W]`.
-    pub images: Vec<f32>,
-    /// `[B, k, O, 4]` pixel x1, y1, x2, y2.
-    pub boxes: Vec<f32>,
-    /// `[B, T, O, 4]` normalised xc, yc, w, h.
-    pub targets: Vec<f32>,
-    /// `[B, O]`.
-    pub valid: Vec<f32>,
 }
 
 /// Normalised (xc, yc, w, h) of a pixel box with the official "+1" width convention.
@@ -149,26 +127,4 @@ pub fn fill_batch(
             .extend((0..objects).map(|o| if o < n_balls { 1.0 } else { 0.0 }));
     }
     b
-}
-
-/// Host batch to model batch and targets on `device`.
-pub fn to_device(b: &HostBatch, device: &Device) -> (Batch, Targets) {
-    let images: Tensor<5> = Tensor::from_data(
-        TensorData::new(b.images.clone(), [b.batch, b.k, 3, b.height, b.width]),
-        device,
-    );
-    let batch = Batch::new(images, &b.boxes, &b.valid, b.objects);
-    let targets = Targets {
-        boxes: Tensor::from_data(
-            TensorData::new(b.targets.clone(), [b.batch, b.t, b.objects, 4]),
-            device,
-        ),
-        masks: None,
-        valid: Tensor::from_data(
-            TensorData::new(b.valid.clone(), [b.batch, b.objects]),
-            device,
-        ),
-        seq_label: None,
-    };
-    (batch, targets)
 }

@@ -1,5 +1,7 @@
 //! Evaluation as the paper reports it.
 
+#[cfg(feature = "native")]
+pub mod phyre;
 pub mod simb;
 
 use burn::tensor::Tensor;

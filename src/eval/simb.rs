@@ -119,7 +119,7 @@ pub fn model_row(
     let mut done = 0;
     for chunk in windows.chunks(batch.max(1)) {
         let hb = fill_batch(set, chunk, &[], k, t, o);
-        let (b, targets) = crate::data::simb::to_device(&hb, device);
+        let (b, targets) = crate::data::to_device(&hb, device);
         let out = model.forward(&b, t, false, None)?;
         let host = |x: burn::tensor::Tensor<4>| {
             x.into_data()

@@ -255,6 +255,20 @@ impl RpinConfig {
         if !(self.roi_pool_spatial_scale.is_finite() && self.roi_pool_spatial_scale > 0.0) {
             return Err("roi_pool_spatial_scale must be a positive number".into());
         }
+        let extra = self.n_extra_roi_f
+            + self.n_extra_pred_f
+            + self.n_extra_selfd_f
+            + self.n_extra_reld_f
+            + self.n_extra_affector_f
+            + self.n_extra_aggregator_f;
+        // States keep their P x P size through every layer.
+        if extra > 0 && self.extra_f_kernel != 2 * self.extra_f_padding + 1 {
+            return Err(format!(
+                "extra layers must keep the state size: extra_f_kernel {} needs extra_f_padding {}",
+                self.extra_f_kernel,
+                self.extra_f_kernel.saturating_sub(1) / 2
+            ));
+        }
         Ok(())
     }
 

@@ -5,13 +5,13 @@
 //! validity, and convolves. A conv is linear, so `conv([x_i, x_j] * v) = v * (A x_i + B x_j) + b`
 //! with `A`, `B` the two halves of the kernel: we run `A` and `B` once per object (O convs, not
 //! O(O-1)) and form the pairs by broadcasting. Invalid pairs still add `ReLU(b)`, as officially.
+//! Every conv runs as a matrix on the flattened `P x P` state (`Conv::dense`).
 
 use burn::tensor::activation::relu;
-use burn::tensor::module::conv2d;
 use burn::tensor::{Device, Tensor};
 
 use super::config::Interaction;
-use super::layers::{join, Conv, Init, Lin, Visitor};
+use super::layers::{join, Conv, FlatLayer, Init, Kernel, Lin, Visitor};
 
 /// One `Conv2d + ReLU` (conv mode) or `Linear + ReLU` on the flattened state (vector mode).
 pub enum Unit {
@@ -37,54 +37,38 @@ impl Unit {
         }
     }
 
-    /// `x: [n, C, P, P]` -> `[n, C', P, P]`, ReLU applied.
-    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// The unit as a layer on flattened `p x p` states (see `Conv::flat` for `unroll`).
+    pub fn flat(&self, p: usize, unroll: bool) -> FlatLayer {
         match self {
-            Unit::Conv(c) => relu(c.forward(x)),
-            Unit::Lin(l) => {
-                let [n, c, p, _] = x.dims();
-                let y = relu(l.forward(x.reshape([n, c * p * p])));
-                let f = y.dims()[1];
-                y.reshape([n, f / (p * p), p, p])
-            }
+            Unit::Conv(c) => c.flat(p, unroll),
+            Unit::Lin(l) => FlatLayer {
+                kernel: Kernel::Matrix(l.weight_t.clone()),
+                bias: l.bias.clone(),
+            },
         }
     }
 
-    /// The pair layer's two halves without bias: `(A x, B x)` flattened to `[n, F]`, and the
-    /// bias laid out as `[F]`.
-    fn split(&self, x: Tensor<4>) -> (Tensor<2>, Tensor<2>, Tensor<1>) {
-        let [n, d, p, _] = x.dims();
-        let f = d * p * p;
-        match self {
-            Unit::Conv(c) => {
-                let [cout, cin2, k, _] = c.weight.dims();
-                let a = c.weight.clone().slice([0..cout, 0..cin2 / 2, 0..k, 0..k]);
-                let b = c
-                    .weight
-                    .clone()
-                    .slice([0..cout, cin2 / 2..cin2, 0..k, 0..k]);
-                let w = Tensor::cat(vec![a, b], 0);
-                let y = conv2d(x, w, None, c.options()); // [n, 2*cout, P, P]
-                let y = y.reshape([n, 2, cout * p * p]);
-                let u = y
-                    .clone()
-                    .slice([0..n, 0..1, 0..cout * p * p])
-                    .reshape([n, f]);
-                let v = y.slice([0..n, 1..2, 0..cout * p * p]).reshape([n, f]);
-                let bias = c
-                    .bias
-                    .clone()
-                    .reshape([cout, 1])
-                    .expand([cout, p * p])
-                    .reshape([cout * p * p]);
-                (u, v, bias)
+    /// The first pair layer without bias, on `x_i` and `x_j` at once: `x -> [A x, B x]`
+    /// (`[n, 2F]`), with `A`, `B` the receiver and sender halves of the weight.
+    fn split(&self, p: usize, unroll: bool) -> Kernel {
+        match self.flat(p, unroll).kernel {
+            Kernel::Matrix(m) => {
+                let [f2, f] = m.dims();
+                let h = f2 / 2;
+                Kernel::Matrix(Tensor::cat(
+                    vec![m.clone().slice([0..h, 0..f]), m.slice([h..f2, 0..f])],
+                    1,
+                ))
             }
-            Unit::Lin(l) => {
-                let [din2, dout] = l.weight_t.dims();
-                let xf = x.reshape([n, f]);
-                let a = l.weight_t.clone().slice([0..din2 / 2, 0..dout]);
-                let b = l.weight_t.clone().slice([din2 / 2..din2, 0..dout]);
-                (xf.clone().matmul(a), xf.matmul(b), l.bias.clone())
+            Kernel::Conv { w, pad, p } => {
+                let [cout, cin2, k, _] = w.dims();
+                let a = w.clone().slice([0..cout, 0..cin2 / 2, 0..k, 0..k]);
+                let b = w.slice([0..cout, cin2 / 2..cin2, 0..k, 0..k]);
+                Kernel::Conv {
+                    w: Tensor::cat(vec![a, b], 0),
+                    pad,
+                    p,
+                }
             }
         }
     }
@@ -120,11 +104,8 @@ impl Stack {
         Stack(units)
     }
 
-    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
-        for u in &self.0 {
-            x = u.forward(x);
-        }
-        x
+    pub fn flat(&self, p: usize, unroll: bool) -> Vec<FlatLayer> {
+        self.0.iter().map(|u| u.flat(p, unroll)).collect()
     }
 
     fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
@@ -177,28 +158,18 @@ impl InterNet {
         }
     }
 
-    /// `x: [B*O, D, P, P]` -> `[B*O, D, P, P]`.
-    pub fn forward(&self, x: Tensor<4>, batch: usize, pairs: &Pairs) -> Tensor<4> {
-        let [bo, d, p, _] = x.dims();
-        let o = bo / batch;
-        let f = d * p * p;
-        let (u, v, bias) = self.rel_dynamics.0[0].split(x.clone());
-        let u = u.reshape([batch, o, 1, f]);
-        let v = v.reshape([batch, 1, o, f]);
-        let mut r = relu((u + v) * pairs.valid.clone() + bias.reshape([1, 1, 1, f]));
-        if self.rel_dynamics.0.len() > 1 {
-            let mut y = r.reshape([batch * o * o, d, p, p]);
-            for unit in &self.rel_dynamics.0[1..] {
-                y = unit.forward(y);
-            }
-            r = y.reshape([batch, o, o, f]);
+    /// The network's layers on flattened `P x P` states, for one forward pass.
+    pub fn prepare(&self, p: usize, unroll: bool) -> PreparedNet {
+        let rel = &self.rel_dynamics.0;
+        let bias = rel[0].flat(p, unroll).bias;
+        PreparedNet {
+            pair: rel[0].split(p, unroll),
+            pair_bias: bias,
+            rel_rest: rel[1..].iter().map(|u| u.flat(p, unroll)).collect(),
+            self_dynamics: self.self_dynamics.flat(p, unroll),
+            affector: self.affector.flat(p, unroll),
+            aggregator: self.aggregator.flat(p, unroll),
         }
-        let r = (r * pairs.offdiag.clone())
-            .sum_dim(2)
-            .reshape([bo, d, p, p]);
-        let s = self.self_dynamics.forward(x.clone());
-        let a = self.affector.forward(s + r);
-        self.aggregator.forward(Tensor::cat(vec![a, x], 1))
     }
 
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
@@ -206,5 +177,43 @@ impl InterNet {
         self.rel_dynamics.visit(&join(prefix, "rel_dynamics"), v);
         self.affector.visit(&join(prefix, "affector"), v);
         self.aggregator.visit(&join(prefix, "aggregator"), v);
+    }
+}
+
+/// One slot's interaction network on flattened states (see `Conv::flat`).
+#[derive(Clone)]
+pub struct PreparedNet {
+    pair: Kernel,
+    pair_bias: Tensor<1>,
+    rel_rest: Vec<FlatLayer>,
+    self_dynamics: Vec<FlatLayer>,
+    affector: Vec<FlatLayer>,
+    aggregator: Vec<FlatLayer>,
+}
+
+fn chain(layers: &[FlatLayer], mut x: Tensor<2>) -> Tensor<2> {
+    for l in layers {
+        x = l.forward(x);
+    }
+    x
+}
+
+impl PreparedNet {
+    /// `x: [B*O, F]` flattened states -> `[B*O, F]`.
+    pub fn forward(&self, x: Tensor<2>, batch: usize, pairs: &Pairs) -> Tensor<2> {
+        let [bo, f] = x.dims();
+        let o = bo / batch;
+        let uv = self.pair.apply(x.clone());
+        let u = uv.clone().slice([0..bo, 0..f]).reshape([batch, o, 1, f]);
+        let v = uv.slice([0..bo, f..2 * f]).reshape([batch, 1, o, f]);
+        let mut r =
+            relu((u + v) * pairs.valid.clone() + self.pair_bias.clone().reshape([1, 1, 1, f]));
+        if !self.rel_rest.is_empty() {
+            r = chain(&self.rel_rest, r.reshape([batch * o * o, f])).reshape([batch, o, o, f]);
+        }
+        let r = (r * pairs.offdiag.clone()).sum_dim(2).reshape([bo, f]);
+        let s = chain(&self.self_dynamics, x.clone());
+        let a = chain(&self.affector, s + r);
+        chain(&self.aggregator, Tensor::cat(vec![a, x], 1))
     }
 }

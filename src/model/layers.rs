@@ -5,7 +5,7 @@ use std::cell::RefCell;
 
 use burn::tensor::activation::relu;
 use burn::tensor::module::conv2d;
-use burn::tensor::ops::ConvOptions;
+use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// What a visited tensor is: trainable, or a BatchNorm running statistic.
@@ -114,6 +114,31 @@ impl Conv {
         )
     }
 
+    /// This conv on `p x p` maps (stride 1, size-preserving padding) as a layer on
+    /// `(c, y, x)`-flattened features; `unroll` asks for the matrix form where it costs no
+    /// extra arithmetic (worth it on many rows: measured 1.6x faster SimB training at batch 32,
+    /// but slower than the conv at batch 1).
+    pub fn flat(&self, p: usize, unroll: bool) -> FlatLayer {
+        let [cout, _, k, _] = self.weight.dims();
+        debug_assert!(self.stride == 1 && k == 2 * self.padding + 1);
+        let bias = self
+            .bias
+            .clone()
+            .reshape([cout, 1])
+            .expand([cout, p * p])
+            .reshape([cout * p * p]);
+        let kernel = if unroll && p * p <= k * k {
+            Kernel::Matrix(unrolled(&self.weight, self.padding, p))
+        } else {
+            Kernel::Conv {
+                w: self.weight.clone(),
+                pad: self.padding,
+                p,
+            }
+        };
+        FlatLayer { kernel, bias }
+    }
+
     pub fn options(&self) -> ConvOptions<2> {
         ConvOptions::new(
             [self.stride, self.stride],
@@ -126,6 +151,65 @@ impl Conv {
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
         v.tensor4(&join(prefix, "weight"), &mut self.weight);
         v.tensor1(&join(prefix, "bias"), &mut self.bias, Kind::Param);
+    }
+}
+
+/// A conv kernel `[Cout, Cin, k, k]` on `p x p` maps unrolled into one `[Cin*p*p, Cout*p*p]`
+/// matrix: `M[ci, iy, ix, co, oy, ox] = W[co, ci, iy - oy + pad, ix - ox + pad]` (0 outside the
+/// kernel). With the kernel zero-padded by `p - 1`, each output pixel's block is a slice. Built
+/// from tensor ops, so gradients flow back to the kernel.
+pub fn unrolled(weight: &Tensor<4>, pad: usize, p: usize) -> Tensor<2> {
+    let [cout, cin, _, _] = weight.dims();
+    let q = p - 1;
+    let wp = weight.clone().pad((q, q, q, q), PadMode::Constant(0.0));
+    let mut blocks = Vec::with_capacity(p * p);
+    for oy in 0..p {
+        for ox in 0..p {
+            let (a, b) = (pad + q - oy, pad + q - ox);
+            blocks.push(wp.clone().slice([0..cout, 0..cin, a..a + p, b..b + p]));
+        }
+    }
+    let pp = p * p;
+    Tensor::stack::<5>(blocks, 0) // [pp_out, co, ci, p, p]
+        .reshape([pp, cout, cin, pp])
+        .permute([2, 3, 1, 0])
+        .reshape([cin * pp, cout * pp])
+}
+
+/// The linear part of a layer on flattened `(c, y, x)` states `[n, C*P*P]`.
+#[derive(Clone)]
+pub enum Kernel {
+    /// One matmul: a linear layer, or an unrolled conv (see `Conv::flat`).
+    Matrix(Tensor<2>),
+    /// A conv on the states viewed as `[n, Cin, p, p]`.
+    Conv { w: Tensor<4>, pad: usize, p: usize },
+}
+
+impl Kernel {
+    pub fn apply(&self, x: Tensor<2>) -> Tensor<2> {
+        match self {
+            Kernel::Matrix(m) => x.matmul(m.clone()),
+            Kernel::Conv { w, pad, p } => {
+                let [n, f] = x.dims();
+                let [cout, cin, _, _] = w.dims();
+                let opts = ConvOptions::new([1, 1], [*pad, *pad], [1, 1], 1);
+                conv2d(x.reshape([n, cin, *p, *p]), w.clone(), None, opts)
+                    .reshape([n, cout * f / cin])
+            }
+        }
+    }
+}
+
+/// `ReLU(kernel(x) + bias)` on flattened states; the bias is laid out like the output.
+#[derive(Clone)]
+pub struct FlatLayer {
+    pub kernel: Kernel,
+    pub bias: Tensor<1>,
+}
+
+impl FlatLayer {
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        relu(self.kernel.apply(x) + self.bias.clone().unsqueeze::<2>())
     }
 }
 

@@ -3,12 +3,14 @@
 //! space.
 
 use burn::tensor::activation::{relu, sigmoid};
+use std::cell::RefCell;
+
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::backbone::Hourglass;
 use super::config::RpinConfig;
-use super::interaction::{InterNet, Pairs};
-use super::layers::{join, Conv, ConvRelu, Init, Lin, Visitor};
+use super::interaction::{InterNet, Pairs, PreparedNet};
+use super::layers::{join, Conv, ConvRelu, FlatLayer, Init, Lin, Visitor};
 use super::roi_align::{roi_align, Roi};
 
 pub struct Rpin {
@@ -21,6 +23,20 @@ pub struct Rpin {
     mask_decoder: Option<(Lin, Lin)>,
     seq_feature: Option<(Lin, Lin)>,
     seq_score: Option<Lin>,
+    /// Inference only: roi2state and the interaction networks on flattened states, built on first use
+    /// and dropped whenever weights are visited. Training rebuilds them every forward pass so
+    /// that gradients reach the kernels.
+    prepared: RefCell<Option<Prepared>>,
+}
+
+/// Fewest state rows (batch x objects) for which unrolled convs beat convs.
+const UNROLL_ROWS: usize = 24;
+
+#[derive(Clone)]
+struct Prepared {
+    unroll: bool,
+    roi2state: Vec<FlatLayer>,
+    graph: Vec<PreparedNet>,
 }
 
 /// One batch of model inputs.
@@ -238,7 +254,33 @@ impl Rpin {
             mask_decoder,
             seq_feature,
             seq_score,
+            prepared: RefCell::new(None),
         })
+    }
+
+    /// The layers on flattened states for a batch of `rows` states.
+    fn prepared(&self, rows: usize) -> Prepared {
+        let unroll = rows >= UNROLL_ROWS;
+        if let Some(p) = self.prepared.borrow().as_ref() {
+            if p.unroll == unroll {
+                return p.clone();
+            }
+        }
+        let p = self.cfg.roi_pool_size;
+        let prepared = Prepared {
+            unroll,
+            roi2state: self
+                .roi2state
+                .layers
+                .iter()
+                .map(|c| c.flat(p, unroll))
+                .collect(),
+            graph: self.graph.iter().map(|g| g.prepare(p, unroll)).collect(),
+        };
+        if !self.device().is_autodiff() {
+            *self.prepared.borrow_mut() = Some(prepared.clone());
+        }
+        prepared
     }
 
     /// Waits for queued work (backends may run asynchronously).
@@ -252,6 +294,7 @@ impl Rpin {
 
     /// Visits every tensor under its official `state_dict` name.
     pub fn visit(&mut self, v: &mut dyn Visitor) {
+        *self.prepared.get_mut() = None;
         self.backbone.visit("backbone", v);
         self.roi2state.visit("roi2state", v);
         for (j, g) in self.graph.iter_mut().enumerate() {
@@ -274,6 +317,17 @@ impl Rpin {
 
     /// Backbone, RoIAlign and roi2state: `[B*N*O, D, P, P]` initial states in (b, t, o) order.
     pub fn encode(&self, batch: &Batch, train: bool, trace: Option<&mut Trace>) -> Tensor<4> {
+        let rows = batch.rois.len();
+        self.encode_with(&self.prepared(rows).roi2state, batch, train, trace)
+    }
+
+    fn encode_with(
+        &self,
+        roi2state: &[FlatLayer],
+        batch: &Batch,
+        train: bool,
+        trace: Option<&mut Trace>,
+    ) -> Tensor<4> {
         let [b, n, c, h, w] = batch.images.dims();
         let x = batch.images.clone().reshape([b * n, c, h, w]);
         let feats = self.backbone.forward(x, train);
@@ -284,7 +338,12 @@ impl Rpin {
             self.cfg.roi_pool_spatial_scale,
             self.cfg.roi_pool_sampling_ratio,
         );
-        let state = self.roi2state.forward(pooled.clone());
+        let [r, c, p, _] = pooled.dims();
+        let mut state = pooled.clone().reshape([r, c * p * p]);
+        for l in roi2state {
+            state = l.forward(state);
+        }
+        let state = state.reshape([r, self.cfg.in_feat_dim, p, p]);
         if let Some(t) = trace {
             t.tensors.push(("backbone_out".into(), feats));
             t.tensors.push(("roi_align_out".into(), pooled));
@@ -354,18 +413,19 @@ impl Rpin {
         let d = cfg.in_feat_dim;
         let p = cfg.roi_pool_size;
         let f = d * p * p;
-        let init = self.encode(batch, train, trace.as_deref_mut());
+        let prepared = self.prepared(b * o);
+        let init = self.encode_with(&prepared.roi2state, batch, train, trace.as_deref_mut());
         let pairs = self.pairs(batch, &device);
-        // Slot t holds [B*O, D, P, P] for history frame t.
-        let init = init.reshape([b, n, o, d * p * p]);
-        let mut slots: Vec<Tensor<4>> = (0..n)
+        // Slot t holds the flattened states [B*O, F] of history frame t.
+        let init = init.reshape([b, n, o, f]);
+        let mut slots: Vec<Tensor<2>> = (0..n)
             .map(|t| {
                 init.clone()
                     .slice([0..b, t..t + 1, 0..o, 0..f])
-                    .reshape([b * o, d, p, p])
+                    .reshape([b * o, f])
             })
             .collect();
-        let mut buffer: Vec<Tensor<4>> = if cfg.has_classifier() {
+        let mut buffer: Vec<Tensor<2>> = if cfg.has_classifier() {
             slots.clone()
         } else {
             vec![]
@@ -373,20 +433,25 @@ impl Rpin {
         let mut boxes = Vec::with_capacity(num_rollouts);
         let mut masks = Vec::new();
         for step in 0..num_rollouts {
-            let c: Vec<Tensor<4>> = slots
+            let c: Vec<Tensor<2>> = slots
                 .iter()
-                .zip(&self.graph)
+                .zip(&prepared.graph)
                 .map(|(s, g)| g.forward(s.clone(), b, &pairs))
                 .collect();
             if step == 0 {
                 if let Some(t) = trace.as_deref_mut() {
-                    t.graph0 = Some(c[0].clone());
+                    t.graph0 = Some(c[0].clone().reshape([b * o, d, p, p]));
                 }
             }
-            let s = self.predictor.forward(Tensor::cat(c, 1));
+            // Channel concatenation of the slots is concatenation of the flattened states.
+            let s = self
+                .predictor
+                .forward(Tensor::cat(c, 1).reshape([b * o, n * d, p, p]))
+                .reshape([b * o, f]);
             if step == 0 {
                 if let Some(t) = trace.as_deref_mut() {
-                    t.tensors.push(("step0_state".into(), s.clone()));
+                    t.tensors
+                        .push(("step0_state".into(), s.clone().reshape([b * o, d, p, p])));
                 }
             }
             let flat = s.clone().reshape([b, o, f]);

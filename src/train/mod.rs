@@ -16,7 +16,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::data::simb::{fill_batch, to_device, HostBatch, SimbSet, TRAIN_SEED};
+use crate::data::phyre::{fill_batch as phyre_batch, GenSettings, PhyreSample, PhyreSet};
+use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
+use crate::data::{to_device, HostBatch};
 use crate::model::loss::loss;
 use crate::model::{Rpin, RpinConfig};
 use crate::sim::simb::SimbConfig;
@@ -28,8 +30,16 @@ pub struct RunSettings {
     pub steps: u64,
     pub batch: usize,
     pub seed: u64,
+    /// SimB: videos generated for training and validation. PHYRE: tasks of the fold's train
+    /// and dev splits used (0: all).
     pub train_videos: usize,
     pub val_videos: usize,
+    /// PHYRE only: `ball_within_template` or `ball_cross_template`.
+    #[serde(default)]
+    pub setup: String,
+    /// Weights file the run starts from instead of a random initialisation.
+    #[serde(default)]
+    pub init: Option<PathBuf>,
 }
 
 impl RunSettings {
@@ -107,6 +117,173 @@ pub fn validate(model: &Rpin, set: &SimbSet, t: usize, device: &Device) -> f64 {
     sum / n.max(1) as f64 * 1e3
 }
 
+/// PHYRE validation on dev samples: mean position error x1000 on [0, T] and, with a
+/// classifier, its accuracy.
+pub fn validate_phyre(
+    model: &Rpin,
+    set: &PhyreSet,
+    t: usize,
+    device: &Device,
+) -> Result<(f64, Option<f64>), String> {
+    let cfg = &model.cfg;
+    let picked: Vec<&PhyreSample> = set.samples.iter().take(64).collect();
+    let (mut sum, mut n, mut right) = (0.0, 0usize, 0usize);
+    for chunk in picked.chunks(16) {
+        let hb = phyre_batch(chunk, t, cfg.max_num_objs).map_err(|e| e.to_string())?;
+        let (batch, targets) = to_device(&hb, device);
+        let out = model.forward(&batch, t, false, None)?;
+        let e = crate::eval::position_errors(&out.boxes, &targets.boxes, &hb.valid);
+        sum += e.iter().map(|s| s.iter().sum::<f64>()).sum::<f64>();
+        n += chunk.len() * t;
+        if let Some(score) = out.score {
+            let p = score
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .unwrap_or_default();
+            right += p
+                .iter()
+                .zip(&hb.labels)
+                .filter(|(p, l)| (**p > 0.5) == (**l > 0.5))
+                .count();
+        }
+    }
+    let acc = cfg
+        .has_classifier()
+        .then(|| right as f64 / picked.len().max(1) as f64);
+    Ok((sum / n.max(1) as f64 * 1e3, acc))
+}
+
+/// Where a PHYRE run keeps its generated samples.
+pub fn phyre_cache(out: &std::path::Path, g: &GenSettings) -> PathBuf {
+    let dir = out
+        .parent()
+        .unwrap_or(std::path::Path::new("."))
+        .join("data");
+    dir.join(format!(
+        "phyre-{}-{}-{}t-{}s.bin",
+        g.setup, g.split, g.max_tasks, g.frames
+    ))
+}
+
+enum Data {
+    Simb {
+        train: Arc<SimbSet>,
+        windows: Arc<Vec<Window>>,
+        val: SimbSet,
+    },
+    Phyre {
+        train: Arc<PhyreSet>,
+        val: PhyreSet,
+    },
+}
+
+impl Data {
+    fn load(s: &RunSettings, out: &std::path::Path) -> Result<Self, String> {
+        let cfg = &s.model;
+        let (k, t) = (cfg.input_size, cfg.pred_size_train);
+        if !cfg.name.starts_with("phyre") {
+            let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
+            let train = SimbSet::generate(&sim_cfg, s.train_videos, TRAIN_SEED)
+                .map_err(|e| e.to_string())?;
+            let val =
+                SimbSet::generate(&sim_cfg, s.val_videos, VAL_SEED).map_err(|e| e.to_string())?;
+            let windows = Arc::new(train.windows(k, t));
+            return Ok(Data::Simb {
+                train: Arc::new(train),
+                windows,
+                val,
+            });
+        }
+        if k != 1 {
+            return Err("PHYRE samples have one input frame (input_size 1)".into());
+        }
+        let load = |split: &str, tasks: usize| -> Result<PhyreSet, String> {
+            let mut g = GenSettings::new(&s.setup, split, t + 1);
+            g.max_tasks = tasks;
+            g.seed = s.seed;
+            let path = phyre_cache(out, &g);
+            if let Some(d) = path.parent() {
+                std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
+            }
+            let bar = indicatif::ProgressBar::new(0);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(&format!(
+                    "{{elapsed_precise}} simulating PHYRE {split} tasks [{{bar:30}}] {{pos}}/{{len}} eta {{eta}}"
+                ))
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let set = PhyreSet::load_or_generate(&path, &g, |done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })
+            .map_err(|e| e.to_string())?;
+            bar.finish_and_clear();
+            eprintln!(
+                "{}: {} samples, {:.0}% solved",
+                path.display(),
+                set.samples.len(),
+                100.0 * set.solved_fraction()
+            );
+            if set.samples.is_empty() {
+                return Err(format!("no PHYRE {split} samples were generated"));
+            }
+            Ok(set)
+        };
+        Ok(Data::Phyre {
+            train: Arc::new(load("train", s.train_videos)?),
+            val: load("dev", s.val_videos)?,
+        })
+    }
+
+    /// Renders the batch of `step` (a pure function of the seed and the step).
+    fn batch(&self, s: &RunSettings, step: u64) -> Result<HostBatch, String> {
+        let cfg = &s.model;
+        let (k, t, objects) = (cfg.input_size, cfg.pred_size_train, cfg.max_num_objs);
+        match self {
+            Data::Simb { train, windows, .. } => {
+                let (w, f) = step_windows(s.seed, step, windows, s.batch, true, true);
+                Ok(fill_batch(train, &w, &f, k, t, objects))
+            }
+            Data::Phyre { train, .. } => {
+                let mut rng =
+                    ChaCha8Rng::seed_from_u64(s.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step));
+                let picked: Vec<&PhyreSample> = (0..s.batch)
+                    .map(|_| &train.samples[rng.random_range(0..train.samples.len())])
+                    .collect();
+                phyre_batch(&picked, t, objects).map_err(|e| e.to_string())
+            }
+        }
+    }
+
+    /// One validation line and its JSON record.
+    fn validate(&self, model: &Rpin, t: usize, device: &Device) -> (String, serde_json::Value) {
+        match self {
+            Data::Simb { val, .. } => {
+                let v = validate(model, val, t, device);
+                (
+                    format!("validation error x1000 on [0,{t}] = {v:.3}"),
+                    serde_json::json!({"error_x1000": v}),
+                )
+            }
+            Data::Phyre { val, .. } => match validate_phyre(model, val, t, device) {
+                Ok((v, acc)) => (
+                    format!(
+                        "validation error x1000 on [0,{t}] = {v:.3}{}",
+                        acc.map(|a| format!(", success accuracy {a:.3}"))
+                            .unwrap_or_default()
+                    ),
+                    serde_json::json!({"error_x1000": v, "success_accuracy": acc}),
+                ),
+                Err(e) => (
+                    format!("validation failed: {e}"),
+                    serde_json::json!({"error": e}),
+                ),
+            },
+        }
+    }
+}
+
 pub struct Trainer {
     pub settings: RunSettings,
     pub out: PathBuf,
@@ -120,11 +297,6 @@ impl Trainer {
     pub fn run(&self, resume: bool, stop: Arc<AtomicBool>) -> Result<u64, String> {
         let s = &self.settings;
         let cfg = &s.model;
-        if cfg.name.starts_with("phyre") {
-            return Err(
-                "PHYRE training data is not generated by this build yet; use --config simb".into(),
-            );
-        }
         std::fs::create_dir_all(&self.out).map_err(|e| format!("{}: {e}", self.out.display()))?;
         let device = Device::flex().autodiff();
         let inner = Device::flex();
@@ -152,29 +324,38 @@ impl Trainer {
                 );
             }
         }
-        let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
-        let train = Arc::new(
-            SimbSet::generate(&sim_cfg, s.train_videos, TRAIN_SEED).map_err(|e| e.to_string())?,
-        );
-        let val = SimbSet::generate(&sim_cfg, s.val_videos, VAL_SEED).map_err(|e| e.to_string())?;
-        let (k, t) = (cfg.input_size, cfg.pred_size_train);
-        let windows = Arc::new(train.windows(k, t));
-        let objects = cfg.max_num_objs;
+        if let (0, Some(init)) = (step, &s.init) {
+            let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
+            let (tensors, meta) = crate::model::weights::read_safetensors(&bytes)
+                .map_err(|e| format!("{}: {e}", init.display()))?;
+            if let Ok(c) = crate::model::weights::config_of(&meta) {
+                if !crate::model::weights::same_architecture(&c, cfg) {
+                    return Err(format!(
+                        "{} holds a '{}' model, this run trains '{}'",
+                        init.display(),
+                        c.name,
+                        cfg.name
+                    ));
+                }
+            }
+            crate::model::weights::load_into(&mut model, tensors)
+                .map_err(|e| format!("{}: {e}", init.display()))?;
+            eprintln!("starting from the weights in {}", init.display());
+        }
+        let data = Arc::new(Data::load(s, &self.out)?);
+        let t = cfg.pred_size_train;
 
         // Batches are rendered on a second thread, one step ahead of the model.
-        let (tx, rx) = mpsc::sync_channel::<(u64, HostBatch)>(2);
+        let (tx, rx) = mpsc::sync_channel::<(u64, Result<HostBatch, String>)>(2);
         {
-            let (train, windows) = (train.clone(), windows.clone());
-            let (seed, batch, steps) = (s.seed, s.batch, s.steps);
+            let (data, settings) = (data.clone(), s.clone());
             let stop = stop.clone();
             std::thread::spawn(move || {
-                for st in step..steps {
+                for st in step..settings.steps {
                     if stop.load(Ordering::Relaxed) {
                         break;
                     }
-                    let (w, f) = step_windows(seed, st, &windows, batch, true, true);
-                    let hb = fill_batch(&train, &w, &f, k, t, objects);
-                    if tx.send((st, hb)).is_err() {
+                    if tx.send((st, data.batch(&settings, st))).is_err() {
                         break;
                     }
                 }
@@ -212,6 +393,7 @@ impl Trainer {
                 break;
             }
             let Ok((st, hb)) = rx.recv() else { break };
+            let hb = hb?;
             debug_assert_eq!(st, step);
             let (batch, targets) = to_device(&hb, &device);
             let iteration = step * s.batch as u64;
@@ -248,12 +430,16 @@ impl Trainer {
                 writeln!(log, "{rec}").map_err(|e| e.to_string())?;
             }
             if self.eval_every > 0 && (step.is_multiple_of(self.eval_every) || step == s.steps) {
-                let v = validate(&model, &val, t, &device);
-                let rec = serde_json::json!({"kind": "val", "step": step, "error_x1000": v, "secs": secs});
+                let (line, mut rec) = data.validate(&model, t, &device);
+                rec["kind"] = "val".into();
+                rec["step"] = step.into();
+                rec["secs"] = secs.into();
                 writeln!(log, "{rec}").map_err(|e| e.to_string())?;
-                bar.println(format!(
-                    "step {step}: validation error x1000 on [0,{t}] = {v:.3}"
-                ));
+                if self.progress {
+                    bar.println(format!("step {step}: {line}"));
+                } else {
+                    eprintln!("step {step}: {line}");
+                }
             }
             if last_ckpt.elapsed().as_secs_f64() > self.checkpoint_secs {
                 save(&mut model, &adam, step, secs)?;

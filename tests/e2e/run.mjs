@@ -154,6 +154,24 @@ async function phyreChecks(context, name, r) {
   const v2 = await p2.textContent("#phyre-verdict");
   check(/cannot go there/.test(v2), `PHYRE: invalid placement explained ("${v2.trim()}")`);
   await p2.close();
+  // Solve with the model: score candidates, heatmap, attempts in rank order.
+  check(await page.isEnabled("#phyre-solve"), "PHYRE: 'Solve with the model' is offered with a classifier");
+  const beforeSolve = await canvasHash(page, "phyre-canvas");
+  await page.click("#phyre-solve");
+  await page.waitForFunction(() => window.rpinState.phyre.solve && window.rpinState.phyre.solve.scored >= 40, null, { timeout: 60000 });
+  const heatHash = await canvasHash(page, "phyre-canvas");
+  await page.screenshot({ path: join(out, `phyre-solving-${name}.png`) });
+  await page.waitForFunction(() => window.rpinState.phyre.solve.done || window.rpinState.phyre.solve.cancelled, null, { timeout: 180000 });
+  const sv = await page.evaluate(() => window.rpinState.phyre.solve);
+  const solveText = await page.textContent("#phyre-solve-status");
+  check(sv.done && sv.candidates > 0 && sv.scored === sv.candidates && sv.attempts >= 1 && sv.attempts <= 100, `PHYRE solve: ${sv.scored} candidates scored in ${(sv.scoreMs / 1000).toFixed(1)} s, ${sv.solved ? `solved at attempt ${sv.attempts}` : `not solved in ${sv.attempts}`} ("${solveText.trim()}")`);
+  check(heatHash !== beforeSolve, "PHYRE solve: the success heatmap is drawn");
+  // Cancel: a second run stops when asked.
+  await page.click("#phyre-solve");
+  await page.waitForFunction(() => window.rpinState.phyre.solve && !window.rpinState.phyre.solve.done && window.rpinState.phyre.solve.scored >= 20, null, { timeout: 60000 });
+  await page.click("#phyre-solve-cancel");
+  await page.waitForFunction(() => window.rpinState.phyre.solve.cancelled, null, { timeout: 30000 });
+  check(/Cancelled/.test(await page.textContent("#phyre-solve-status")) && (await page.isEnabled("#phyre-solve")), "PHYRE solve: cancel stops it and says so");
   check(errors.length === 0, `PHYRE: no console errors ${errors.join(" | ")}`);
   await page.close();
 }

@@ -1,0 +1,67 @@
+//! PHYRE-W / PHYRE-C prediction errors (paper Table 2): the model rolls out 2T seconds from
+//! the first frame of simulations on the fold's test tasks; errors as on SimB, against copying
+//! the input frame (with one input frame there is no velocity for the other baselines).
+
+use burn::tensor::Device;
+
+use super::simb::Row;
+use crate::data::phyre::{fill_batch, PhyreSet};
+use crate::data::to_device;
+use crate::model::Rpin;
+
+/// Per-step error x1000 of the model and of copying the first frame, over `set`'s samples.
+pub fn rows(
+    model: &Rpin,
+    set: &PhyreSet,
+    horizon: usize,
+    batch: usize,
+    device: &Device,
+    mut progress: impl FnMut(usize),
+) -> Result<Vec<Row>, String> {
+    let o = model.cfg.max_num_objs;
+    let mut model_sum = vec![0.0; horizon];
+    let mut copy_sum = vec![0.0; horizon];
+    let mut n = 0usize;
+    let samples: Vec<_> = set.samples.iter().collect();
+    for chunk in samples.chunks(batch.max(1)) {
+        let hb = fill_batch(chunk, horizon, o).map_err(|e| e.to_string())?;
+        let (b, targets) = to_device(&hb, device);
+        let out = model.forward(&b, horizon, false, None)?;
+        let e = super::position_errors(&out.boxes, &targets.boxes, &hb.valid);
+        // Copy last: the input boxes as normalised centres at every step.
+        let mut copy = Vec::with_capacity(hb.targets.len());
+        for bi in 0..hb.batch {
+            for _ in 0..horizon {
+                for oi in 0..o {
+                    let k = (bi * o + oi) * 4;
+                    let bx = &hb.boxes[k..k + 4];
+                    copy.extend(crate::data::simb::xyxy_to_norm_xywh(
+                        [bx[0], bx[1], bx[2], bx[3]],
+                        hb.width as f32,
+                        hb.height as f32,
+                    ));
+                }
+            }
+        }
+        let c = super::centre_errors(&copy, &hb.targets, &hb.valid, hb.batch, horizon, o);
+        for (es, cs) in e.iter().zip(&c) {
+            for s in 0..horizon {
+                model_sum[s] += es[s];
+                copy_sum[s] += cs[s];
+            }
+        }
+        n += chunk.len();
+        progress(n);
+    }
+    let scale = |v: Vec<f64>| v.into_iter().map(|x| x / n.max(1) as f64 * 1e3).collect();
+    Ok(vec![
+        Row {
+            method: "rpin".into(),
+            per_step: scale(model_sum),
+        },
+        Row {
+            method: "copy last".into(),
+            per_step: scale(copy_sum),
+        },
+    ])
+}
