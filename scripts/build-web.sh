@@ -58,11 +58,11 @@ JS
   done
 fi
 
-# RPIN_WEB_F16=1: the page loads a float16 copy of the SimB weights (half the download; the
-# predicted centres move by about 0.01 px).
+# The page loads a float16 copy of the SimB weights: half the download, which keeps wasm + SimB
+# weights under 8 MB; the predicted centres move by about 0.01 px. RPIN_WEB_F16=0 ships float32.
 simb_weights=$([ -f weights/simb.safetensors ] && echo '"weights/simb.safetensors"' || echo null)
 rm -f pkg/simb.f16.safetensors
-if [ "${RPIN_WEB_F16:-0}" = 1 ] && [ -f weights/simb.safetensors ]; then
+if [ "${RPIN_WEB_F16:-1}" = 1 ] && [ -f weights/simb.safetensors ]; then
   node --input-type=module - weights/simb.safetensors pkg/simb.f16.safetensors <<'JS'
 import { readFileSync, writeFileSync } from "node:fs";
 const [src, dst] = process.argv.slice(2);

@@ -246,3 +246,49 @@ fn unrolled_and_conv_interaction_paths_agree() {
     eprintln!("max |unrolled - conv| = {diff:.2e}");
     assert!(diff < 1e-4, "paths differ by {diff}");
 }
+
+/// A success probability that saturates to exactly 0 or 1 gives a finite loss and gradient
+/// (PyTorch's clamped BCE), never NaN.
+#[test]
+fn saturated_success_probability_keeps_the_gradient_finite() {
+    use burn::tensor::{Tensor, TensorData};
+    use rpin::model::loss::{loss, Targets};
+    use rpin::model::net::Outputs;
+    let d = Device::flex().autodiff();
+    let mut cfg = RpinConfig::phyre_small();
+    cfg.mask_size = 0;
+    cfg.loss.mask_loss_weight = 0.0;
+    let t = |v: Vec<f32>, shape: [usize; 4]| Tensor::<4>::from_data(TensorData::new(v, shape), &d);
+    for (p, label) in [(1.0f32, 0.0f32), (0.0, 1.0)] {
+        let score = Tensor::<1>::from_data(TensorData::new(vec![p], [1]), &d).require_grad();
+        let out = Outputs {
+            boxes: t(vec![0.5; 2 * 4], [1, 1, 2, 4]),
+            masks: None,
+            score: Some(score.clone()),
+        };
+        let tg = Targets {
+            boxes: t(vec![0.4; 2 * 4], [1, 1, 2, 4]),
+            masks: None,
+            valid: Tensor::from_data(TensorData::new(vec![1.0f32, 1.0], [1, 2]), &d),
+            seq_label: Some(Tensor::from_data(TensorData::new(vec![label], [1]), &d)),
+        };
+        let parts = loss(&cfg, &out, &tg, 0, &d).unwrap();
+        let l: f32 = parts
+            .total
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()[0];
+        let g = score.grad(&parts.total.backward()).expect("score gradient");
+        let g: f32 = g
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()[0];
+        assert!(
+            l.is_finite() && g.is_finite(),
+            "p={p}: loss {l}, gradient {g}"
+        );
+    }
+}

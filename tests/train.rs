@@ -106,3 +106,49 @@ fn sigint_then_resume_loses_no_finished_step() {
     assert!(out.join("model.safetensors").exists());
     let _ = std::fs::remove_dir_all(&out);
 }
+
+fn run_train(args: &[&str]) -> (bool, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(args)
+        .args(["--no-progress", "--eval-every", "0"])
+        .output()
+        .unwrap();
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn init_weights_start_the_run_and_the_wrong_architecture_is_refused() {
+    let dir = std::env::temp_dir().join(format!("rpin-train-init-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let first = dir.join("a");
+    let base = [
+        "--config",
+        "simb-small",
+        "--steps",
+        "1",
+        "--batch",
+        "2",
+        "--train-videos",
+        "2",
+        "--val-videos",
+        "1",
+    ];
+    let out = |d: &Path| d.to_str().unwrap().to_string();
+    let (ok, err) = run_train(&[&base[..], &["--out", &out(&first)]].concat());
+    assert!(ok, "{err}");
+    let weights = first.join("model.safetensors");
+    let w = out(&weights);
+    let (ok, err) =
+        run_train(&[&base[..], &["--out", &out(&dir.join("b")), "--init", &w]].concat());
+    assert!(ok && err.contains("starting from the weights"), "{err}");
+    // The same file cannot start a model of another architecture.
+    let mut other = base.to_vec();
+    other[1] = "simb";
+    let (ok, err) =
+        run_train(&[&other[..], &["--out", &out(&dir.join("c")), "--init", &w]].concat());
+    assert!(!ok && err.contains("holds a 'simb-small' model"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -36,6 +36,12 @@ struct Args {
     /// Schedule length in samples (default: steps x batch).
     #[arg(long)]
     max_iters: Option<u64>,
+    /// Weight of the success classifier's loss (official 0.02 for phyre-plan).
+    #[arg(long)]
+    seq_cls_loss_weight: Option<f32>,
+    /// Weight of the mask loss (official 0.003 for PHYRE).
+    #[arg(long)]
+    mask_loss_weight: Option<f32>,
     /// Rollout length in training (official 20 SimB, 5 PHYRE).
     #[arg(long)]
     pred_size_train: Option<usize>,
@@ -111,6 +117,12 @@ fn main() -> ExitCode {
     }
     if let Some(v) = a.warmup {
         model.solver.warmup_iters = v;
+    }
+    if let Some(v) = a.seq_cls_loss_weight {
+        model.loss.seq_cls_loss_weight = v;
+    }
+    if let Some(v) = a.mask_loss_weight {
+        model.loss.mask_loss_weight = v;
     }
     if let Some(v) = a.pred_size_train {
         model.pred_size_train = v;

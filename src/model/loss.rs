@@ -42,9 +42,13 @@ pub struct LossParts {
 }
 
 fn bce<const D: usize>(p: Tensor<D>, y: Tensor<D>) -> Tensor<D> {
-    // PyTorch clamps each log at -100.
-    let lp = p.clone().log().clamp_min(-100.0);
-    let lq = p.neg().add_scalar(1.0).log().clamp_min(-100.0);
+    // PyTorch clamps each log at -100. Clamping the log's argument instead keeps the gradient
+    // finite when a probability saturates to exactly 0 or 1 (clamping the log after would give
+    // 0 * inf = NaN); f32's smallest normal number puts the floor at -87.3, which differs from
+    // PyTorch only for probabilities below 1e-38.
+    let tiny = f32::MIN_POSITIVE as f64;
+    let lp = p.clone().clamp_min(tiny).log();
+    let lq = p.neg().add_scalar(1.0).clamp_min(tiny).log();
     (y.clone() * lp + y.neg().add_scalar(1.0) * lq).neg()
 }
 
