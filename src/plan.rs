@@ -185,6 +185,23 @@ pub fn auccess(first_solved: Option<usize>, max: usize) -> f64 {
     }
 }
 
+/// The first `n` actions of PHYRE's default set that are valid on `task`, with their balls.
+pub fn valid_candidates(
+    task: &crate::sim::phyre::PhyreTask,
+    n: usize,
+) -> Result<Vec<(crate::sim::phyre::Action, crate::sim::phyre::UserBall)>, SimError> {
+    let mut out = Vec::with_capacity(n);
+    for &a in crate::sim::phyre::default_actions() {
+        if out.len() >= n {
+            break;
+        }
+        if let Ok(b) = crate::sim::phyre::place_ball(task, a)? {
+            out.push((a, b));
+        }
+    }
+    Ok(out)
+}
+
 /// Model inputs for red balls placed on one PHYRE task: the first frame and the objects'
 /// boxes, one sample per ball (`k = 1`).
 pub fn phyre_inputs(
@@ -193,22 +210,15 @@ pub fn phyre_inputs(
     objects: usize,
     device: &Device,
 ) -> crate::model::Batch {
-    use crate::render::phyre::{model_input, rpin_objects, MODEL_SIZE};
+    use crate::render::phyre::{model_input, rpin_inputs, rpin_objects, MODEL_SIZE};
     use crate::sim::phyre::scene_with_ball;
     let (mut images, mut boxes, mut valid) = (Vec::new(), Vec::new(), Vec::new());
     for &ball in balls {
         let bodies = scene_with_ball(task, Some(ball));
         images.extend(model_input(&bodies));
-        let objs = rpin_objects(&bodies);
-        for o in 0..objects {
-            let obj = objs.get(o);
-            boxes.extend(obj.map_or([0.0; 4], |o| o.box_xyxy));
-            valid.push(if obj.is_some_and(|o| o.visible) {
-                1.0
-            } else {
-                0.0
-            });
-        }
+        let (b, v) = rpin_inputs(&rpin_objects(&bodies), objects);
+        boxes.extend(b);
+        valid.extend(v);
     }
     let images = burn::tensor::Tensor::from_data(
         burn::tensor::TensorData::new(images, [balls.len(), 1, 3, MODEL_SIZE, MODEL_SIZE]),
@@ -271,24 +281,17 @@ pub fn plan_phyre(
     device: &Device,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<Vec<PhyrePlanRow>, String> {
-    use crate::sim::phyre::{default_actions, load_tasks, place_ball, simulate, Status};
+    use crate::sim::phyre::{load_tasks, simulate, Status};
     use rand::seq::SliceRandom;
     let tasks = load_tasks().map_err(|e| e.to_string())?;
     let (mut model_sum, mut random_sum) = (0.0, 0.0);
     let (mut model_solved, mut random_solved) = (0usize, 0usize);
     for (ti, id) in task_ids.iter().enumerate() {
         let task = tasks.get(id).map_err(|e| e.to_string())?;
-        let mut actions = Vec::new();
-        let mut balls = Vec::new();
-        for &a in default_actions() {
-            if actions.len() >= candidates {
-                break;
-            }
-            if let Ok(b) = place_ball(task, a).map_err(|e| e.to_string())? {
-                actions.push(a);
-                balls.push(b);
-            }
-        }
+        let (actions, balls): (Vec<_>, Vec<_>) = valid_candidates(task, candidates)
+            .map_err(|e| e.to_string())?
+            .into_iter()
+            .unzip();
         let scores = score_balls(model, task, &balls, batch, device, |_| {})?;
         let mut by_model: Vec<usize> = (0..actions.len()).collect();
         by_model.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));

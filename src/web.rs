@@ -715,15 +715,11 @@ impl Model {
 #[wasm_bindgen(js_name = phyreCandidates)]
 pub fn phyre_candidates(task_id: &str, n: usize) -> Result<Float32Array, JsValue> {
     let t = phyre_task(task_id)?;
-    let mut out = Vec::with_capacity(n * 6);
-    for &a in phyre::default_actions() {
-        if out.len() >= n * 6 {
-            break;
-        }
-        if let Ok(b) = phyre::place_ball(t, a).map_err(err)? {
-            out.extend([a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32]);
-        }
-    }
+    let out: Vec<f32> = crate::plan::valid_candidates(t, n)
+        .map_err(err)?
+        .into_iter()
+        .flat_map(|(a, b)| [a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32])
+        .collect();
     Ok(Float32Array::from(out.as_slice()))
 }
 

@@ -468,7 +468,7 @@ fn eval_phyre(
     let mut g = GenSettings::new(setup, "test", 2 * t + 1);
     g.max_tasks = tasks;
     std::fs::create_dir_all(cache).map_err(|e| io_err(cache, e))?;
-    let path = cache.join(format!("phyre-{setup}-test-{tasks}t-{}s.bin", 2 * t + 1));
+    let path = cache.join(g.file_name());
     let set = PhyreSet::load_or_generate(&path, &g, |d, n| {
         eprint!("\rsimulating test tasks: {d}/{n}")
     })

@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::HostBatch;
-use crate::render::phyre::{model_input, rpin_objects, MASK_SIZE, MODEL_SIZE};
+use crate::render::phyre::{model_input, rpin_inputs, rpin_objects, MASK_SIZE, MODEL_SIZE};
 use crate::sim::phyre::{
     default_actions, fold0, load_tasks, place_ball, pose_bodies, scene_with_ball, simulate, Action,
     BodyState, Frame, PhyreTask, Status, FPS,
@@ -42,6 +42,14 @@ pub struct GenSettings {
 }
 
 impl GenSettings {
+    /// The cache file's name for these settings.
+    pub fn file_name(&self) -> String {
+        format!(
+            "phyre-{}-{}-{}t-{}s.bin",
+            self.setup, self.split, self.max_tasks, self.frames
+        )
+    }
+
     pub fn new(setup: &str, split: &str, frames: usize) -> Self {
         GenSettings {
             setup: setup.into(),
@@ -435,31 +443,22 @@ pub fn fill_batch(
         let task = &tasks.tasks[x.task];
         for k in 0..=t {
             let bodies = posed(task, x, k)?;
+            let objs = rpin_objects(&bodies);
             if k == 0 {
                 b.images.extend(model_input(&bodies));
+                let (boxes, valid) = rpin_inputs(&objs, objects);
+                b.boxes.extend(boxes);
+                b.valid.extend(valid);
+                continue;
             }
-            let objs = rpin_objects(&bodies);
             for o in 0..objects {
                 let obj = objs.get(o);
-                if k == 0 {
-                    b.boxes.extend(obj.map_or([0.0; 4], |o| o.box_xyxy));
-                } else {
-                    b.targets
-                        .extend(obj.map_or([0.0; 4], |o| o.box_xcycwh_normalised()));
-                    match obj {
-                        Some(o) => b.masks.extend(o.mask.iter().map(|&v| v as f32)),
-                        None => b.masks.extend(std::iter::repeat_n(0.0, m2)),
-                    }
+                b.targets
+                    .extend(obj.map_or([0.0; 4], |o| o.box_xcycwh_normalised()));
+                match obj {
+                    Some(o) => b.masks.extend(o.mask.iter().map(|&v| v as f32)),
+                    None => b.masks.extend(std::iter::repeat_n(0.0, m2)),
                 }
-            }
-            if k == 0 {
-                b.valid.extend((0..objects).map(|o| {
-                    if objs.get(o).is_some_and(|o| o.visible) {
-                        1.0
-                    } else {
-                        0.0
-                    }
-                }));
             }
         }
         b.labels.push(if x.solved { 1.0 } else { 0.0 });

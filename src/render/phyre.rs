@@ -386,6 +386,23 @@ pub fn rpin_objects(bodies: &[Body]) -> Vec<RpinObject> {
         .collect()
 }
 
+/// The model's per-object inputs for one frame: pixel boxes `[objects][4]` (zeros where an
+/// object is missing) and validity `[objects]`, the first `objects` RPIN objects in order.
+pub fn rpin_inputs(objs: &[RpinObject], objects: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut boxes = Vec::with_capacity(objects * 4);
+    let mut valid = Vec::with_capacity(objects);
+    for o in 0..objects {
+        let obj = objs.get(o);
+        boxes.extend(obj.map_or([0.0; 4], |o| o.box_xyxy));
+        valid.push(if obj.is_some_and(|o| o.visible) {
+            1.0
+        } else {
+            0.0
+        });
+    }
+    (boxes, valid)
+}
+
 /// One frame of RPIN's training data (`tools/gen_phyre.py`): the 128x128
 /// nearest-downsampled colour-index image (PHYRE row order) and the objects.
 #[derive(Debug, Clone, PartialEq)]

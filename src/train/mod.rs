@@ -62,6 +62,11 @@ pub type Window = (usize, usize);
 /// (horizontal, vertical) flip of one sample.
 pub type Flips = (bool, bool);
 
+/// The random stream of one training step: a pure function of the run's seed and the step.
+fn step_rng(seed: u64, step: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9).wrapping_add(step))
+}
+
 /// The windows and flips of step `step`: a pure function of the seed and the step, so a
 /// resumed run sees exactly the batches it would have seen.
 pub fn step_windows(
@@ -72,7 +77,7 @@ pub fn step_windows(
     flip_h: bool,
     flip_v: bool,
 ) -> (Vec<Window>, Vec<Flips>) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9).wrapping_add(step));
+    let mut rng = step_rng(seed, step);
     let w = (0..batch)
         .map(|_| windows[rng.random_range(0..windows.len())])
         .collect();
@@ -160,10 +165,7 @@ pub fn phyre_cache(out: &std::path::Path, g: &GenSettings) -> PathBuf {
         .parent()
         .unwrap_or(std::path::Path::new("."))
         .join("data");
-    dir.join(format!(
-        "phyre-{}-{}-{}t-{}s.bin",
-        g.setup, g.split, g.max_tasks, g.frames
-    ))
+    dir.join(g.file_name())
 }
 
 enum Data {
@@ -246,8 +248,7 @@ impl Data {
                 Ok(fill_batch(train, &w, &f, k, t, objects))
             }
             Data::Phyre { train, .. } => {
-                let mut rng =
-                    ChaCha8Rng::seed_from_u64(s.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step));
+                let mut rng = step_rng(s.seed, step);
                 let picked: Vec<&PhyreSample> = (0..s.batch)
                     .map(|_| &train.samples[rng.random_range(0..train.samples.len())])
                     .collect();

@@ -297,6 +297,18 @@ pub struct Outcome {
 }
 
 impl Outcome {
+    /// PHYRE's answer to an action it refuses: nothing simulated.
+    pub fn invalid() -> Self {
+        Outcome {
+            status: Status::InvalidInput,
+            steps_simulated: 0,
+            user_ball: None,
+            frames: Vec::new(),
+            solved_states: Vec::new(),
+            steps_computed: 0,
+        }
+    }
+
     /// The scene bodies (plus the user ball) posed as in frame `k`.
     pub fn posed_bodies(&self, task: &PhyreTask, k: usize) -> Result<Vec<Body>, SimError> {
         let f = self.frames.get(k).ok_or_else(|| {
@@ -654,16 +666,7 @@ pub fn simulate_with(
         None => None,
         Some(a) => match place_ball(task, a)? {
             Ok(b) => Some(b),
-            Err(_) => {
-                return Ok(Outcome {
-                    status: Status::InvalidInput,
-                    steps_simulated: 0,
-                    user_ball: None,
-                    frames: Vec::new(),
-                    solved_states: Vec::new(),
-                    steps_computed: 0,
-                })
-            }
+            Err(_) => return Ok(Outcome::invalid()),
         },
     };
     simulate_bodies(
@@ -700,14 +703,7 @@ pub fn simulate_user_ball(
         && ball.radius <= ball.y
         && ball.y <= size - ball.radius;
     if !inside || check_ball(task, ball).is_err() {
-        return Ok(Outcome {
-            status: Status::InvalidInput,
-            steps_simulated: 0,
-            user_ball: None,
-            frames: Vec::new(),
-            solved_states: Vec::new(),
-            steps_computed: 0,
-        });
+        return Ok(Outcome::invalid());
     }
     simulate_bodies(
         task,
