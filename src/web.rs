@@ -181,75 +181,6 @@ pub fn simb_trajectory_hash(balls: usize, seed: u32) -> Result<String, JsValue> 
     Ok(format!("{:016x}", simb::trajectory_hash(&video)))
 }
 
-/// Widens float16/bfloat16 tensors of a safetensors file to float32 (the loader reads f32).
-fn widen_half(bytes: &[u8]) -> Result<Option<Vec<u8>>, String> {
-    use safetensors::{Dtype, SafeTensors};
-    let Ok(st) = SafeTensors::deserialize(bytes) else {
-        return Ok(None); // let the loader name the problem
-    };
-    if !st
-        .tensors()
-        .iter()
-        .any(|(_, v)| matches!(v.dtype(), Dtype::F16 | Dtype::BF16))
-    {
-        return Ok(None);
-    }
-    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| e.to_string())?;
-    let mut out = Vec::new();
-    for (name, v) in st.tensors() {
-        let raw = v.data();
-        let data: Vec<f32> = match v.dtype() {
-            Dtype::F16 => raw
-                .chunks_exact(2)
-                .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
-                .collect(),
-            Dtype::BF16 => raw
-                .chunks_exact(2)
-                .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
-                .collect(),
-            Dtype::F32 => raw
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect(),
-            _ => continue,
-        };
-        out.push((
-            name,
-            weights::HostTensor {
-                shape: v.shape().to_vec(),
-                data,
-            },
-        ));
-    }
-    let meta: BTreeMap<String, String> = meta
-        .metadata()
-        .clone()
-        .unwrap_or_default()
-        .into_iter()
-        .collect();
-    weights::write_safetensors(&out, meta).map(Some)
-}
-
-/// IEEE half to single precision, exactly.
-pub fn f16_to_f32(h: u16) -> f32 {
-    let sign = ((h >> 15) as u32) << 31;
-    let exp = ((h >> 10) & 0x1f) as u32;
-    let man = (h & 0x3ff) as u32;
-    let bits = match (exp, man) {
-        (0, 0) => sign,
-        (0, m) => {
-            // Subnormal: normalise.
-            let shift = m.leading_zeros() - 21; // bring the top bit to position 10
-            let m = (m << shift) & 0x3ff;
-            sign | ((127 - 15 + 1 - shift) << 23) | (m << 13)
-        }
-        (0x1f, 0) => sign | 0x7f80_0000,
-        (0x1f, m) => sign | 0x7fc0_0000 | (m << 13),
-        (e, m) => sign | ((e + 127 - 15) << 23) | (m << 13),
-    };
-    f32::from_bits(bits)
-}
-
 fn preset(name: &str) -> Result<RpinConfig, JsValue> {
     RpinConfig::preset(name).map_err(err)
 }
@@ -274,8 +205,6 @@ fn load(bytes: &[u8], preset_name: &str, device: &Device) -> Result<Rpin, JsValu
     if bytes.is_empty() {
         return Err(err("the weights file is empty"));
     }
-    let widened = widen_half(bytes).map_err(err)?;
-    let bytes = widened.as_deref().unwrap_or(bytes);
     weights::load_bytes(bytes, want.as_ref(), device).map_err(err)
 }
 

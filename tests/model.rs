@@ -155,6 +155,37 @@ fn truncated_and_foreign_files_are_unreadable_not_panics() {
 }
 
 #[test]
+fn half_precision_files_read_as_float32() {
+    use safetensors::tensor::{serialize, Dtype, TensorView};
+    let tensors = simb_tensors();
+    let (name, t) = tensors.iter().find(|(_, t)| t.data.len() > 100).unwrap();
+    let f16: Vec<u8> = t
+        .data
+        .iter()
+        .flat_map(|&x| half::f16::from_f32(x).to_le_bytes())
+        .collect();
+    let bf16: Vec<u8> = t
+        .data
+        .iter()
+        .flat_map(|&x| half::bf16::from_f32(x).to_le_bytes())
+        .collect();
+    for (dtype, raw, tolerance) in [(Dtype::F16, &f16, 1e-3), (Dtype::BF16, &bf16, 8e-3)] {
+        let view = TensorView::new(dtype, t.shape.clone(), raw).unwrap();
+        let bytes = serialize([(name.as_str(), view)], None).unwrap();
+        let (back, _) = read_safetensors(&bytes).unwrap();
+        let b = &back[name];
+        assert_eq!(b.shape, t.shape);
+        let worst = b
+            .data
+            .iter()
+            .zip(&t.data)
+            .map(|(x, y)| (x - y).abs() / y.abs().max(1e-3))
+            .fold(0f32, f32::max);
+        assert!(worst < tolerance, "{dtype:?}: relative error {worst}");
+    }
+}
+
+#[test]
 fn nan_weights_are_rejected() {
     let mut t = simb_tensors();
     t.get_mut("bbox_decoder.bias").unwrap().data[0] = f32::NAN;

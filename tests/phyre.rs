@@ -348,17 +348,24 @@ fn two_ball_touching_uses_point_one_pixel_threshold() {
     }
 }
 
-#[test]
-fn contact_goal_resting_ball_is_solved_and_separated_is_not() {
-    // A green ball dropped onto a purple static bar: solved after landing.
-    let task = synthetic_task(
+/// A dynamic green ball (radius 8) at `ball_at` (x, y) and a static purple bar at `bar_at`
+/// (x, y, half width; half height 5) with the goal "green touches purple".
+fn green_ball_over_purple_bar(bar_at: (f64, f64, f64), ball_at: (f64, f64)) -> PhyreTask {
+    let (bx, by, bw) = bar_at;
+    synthetic_task(
         vec![
-            bar(false, Color::Purple, 128.0, 50.0, 60.0, 5.0, 0.0),
-            ball(true, Color::Green, 128.0, 80.0, 8.0),
+            bar(false, Color::Purple, bx, by, bw, 5.0, 0.0),
+            ball(true, Color::Green, ball_at.0, ball_at.1, 8.0),
         ],
         1,
         0,
-    );
+    )
+}
+
+#[test]
+fn contact_goal_resting_ball_is_solved_and_separated_is_not() {
+    // A green ball dropped onto a purple static bar: solved after landing.
+    let task = green_ball_over_purple_bar((128.0, 50.0, 60.0), (128.0, 80.0));
     let o = simulate(&task, None, 1, true).unwrap();
     assert_eq!(o.status, Status::Solved);
     let first = o.solved_states.iter().position(|&s| s).unwrap();
@@ -370,14 +377,7 @@ fn contact_goal_resting_ball_is_solved_and_separated_is_not() {
     assert!(last_false > first, "the ball bounced off");
     assert_eq!(o.steps_simulated, last_false + 180);
     // The same ball far away from the bar: never touching.
-    let task = synthetic_task(
-        vec![
-            bar(false, Color::Purple, 60.0, 50.0, 30.0, 5.0, 0.0),
-            ball(true, Color::Green, 200.0, 80.0, 8.0),
-        ],
-        1,
-        0,
-    );
+    let task = green_ball_over_purple_bar((60.0, 50.0, 30.0), (200.0, 80.0));
     let o = simulate(&task, None, 1, false).unwrap();
     assert_eq!(o.status, Status::NotSolved);
     assert_eq!(o.steps_simulated, 1000);
@@ -386,14 +386,7 @@ fn contact_goal_resting_ball_is_solved_and_separated_is_not() {
 #[test]
 fn solved_run_streak_must_be_consecutive() {
     // A ball bouncing on the goal bar: the streak only counts once it rests.
-    let task = synthetic_task(
-        vec![
-            bar(false, Color::Purple, 128.0, 20.0, 100.0, 5.0, 0.0),
-            ball(true, Color::Green, 128.0, 200.0, 8.0),
-        ],
-        1,
-        0,
-    );
+    let task = green_ball_over_purple_bar((128.0, 20.0, 100.0), (128.0, 200.0));
     let o = simulate(&task, None, 1, true).unwrap();
     assert_eq!(o.status, Status::Solved);
     let s = &o.solved_states;

@@ -253,11 +253,6 @@ mod wasm {
         assert_eq!(s["positions"].as_array().unwrap().len(), 4);
         let img = web::simb_frame_rgba(&[10.0, 10.0, 30.0, 30.0, 50.0, 50.0]).unwrap();
         assert_eq!(img.length(), 64 * 64 * 4);
-        assert_eq!(web::f16_to_f32(0x3c00), 1.0);
-        assert_eq!(web::f16_to_f32(0xc000), -2.0);
-        assert_eq!(web::f16_to_f32(0x0001), 2f32.powi(-24));
-        assert_eq!(web::f16_to_f32(0x7bff), 65504.0);
-        assert!(web::f16_to_f32(0x7e00).is_nan());
     }
 
     fn json(s: Result<String, JsValue>) -> serde_json::Value {

@@ -42,6 +42,10 @@ struct Args {
     /// Weight of the mask loss (official 0.003 for PHYRE).
     #[arg(long)]
     mask_loss_weight: Option<f32>,
+    /// Final-step weight of the discounted position loss at the schedule's start (official
+    /// 0.01); 1 weights every step equally from the start, as at the end of a full schedule.
+    #[arg(long)]
+    discount_tau: Option<f64>,
     /// Rollout length in training (official 20 SimB, 5 PHYRE).
     #[arg(long)]
     pred_size_train: Option<usize>,
@@ -123,6 +127,13 @@ fn main() -> ExitCode {
     }
     if let Some(v) = a.mask_loss_weight {
         model.loss.mask_loss_weight = v;
+    }
+    if let Some(v) = a.discount_tau {
+        if !(v > 0.0 && v <= 1.0) {
+            eprintln!("train: error: --discount-tau must be in (0, 1]");
+            return ExitCode::from(2);
+        }
+        model.loss.discount_tau = v;
     }
     if let Some(v) = a.pred_size_train {
         model.pred_size_train = v;

@@ -61,8 +61,21 @@ pub fn f32s_le(raw: &[u8]) -> Vec<f32> {
         .collect()
 }
 
+/// Float64 bytes (in the byte order `decode` reads) narrowed to f32.
+fn f64s_as_f32(raw: &[u8], decode: fn([u8; 8]) -> f64) -> Vec<f32> {
+    raw.chunks_exact(8)
+        .map(|c| decode(c.try_into().unwrap_or([0; 8])) as f32)
+        .collect()
+}
+
+fn not_float(name: &str, dtype: impl fmt::Debug) -> WeightsError {
+    WeightsError::Unreadable(format!(
+        "tensor {name} has dtype {dtype:?}; a float type expected"
+    ))
+}
+
 /// Reads a safetensors file into host tensors. Integer tensors (BatchNorm's
-/// `num_batches_tracked`) are skipped; float16/64 are widened or narrowed to f32.
+/// `num_batches_tracked`) are skipped; float16, bfloat16 and float64 become f32.
 pub fn read_safetensors(
     bytes: &[u8],
 ) -> Result<(TensorMap, BTreeMap<String, String>), WeightsError> {
@@ -76,16 +89,17 @@ pub fn read_safetensors(
         let raw = view.data();
         let data: Vec<f32> = match view.dtype() {
             Dtype::F32 => f32s_le(raw),
-            Dtype::F64 => raw
-                .chunks_exact(8)
-                .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+            Dtype::F64 => f64s_as_f32(raw, f64::from_le_bytes),
+            Dtype::F16 => raw
+                .chunks_exact(2)
+                .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+                .collect(),
+            Dtype::BF16 => raw
+                .chunks_exact(2)
+                .map(|c| half::bf16::from_le_bytes([c[0], c[1]]).to_f32())
                 .collect(),
             Dtype::I64 | Dtype::I32 if is_counter(&name) => continue,
-            other => {
-                return Err(WeightsError::Unreadable(format!(
-                    "tensor {name} has dtype {other:?}; float32 expected"
-                )))
-            }
+            other => return Err(not_float(&name, other)),
         };
         out.insert(
             name,
@@ -126,15 +140,8 @@ pub fn read_pth(path: &std::path::Path) -> Result<TensorMap, WeightsError> {
                 .chunks_exact(4)
                 .map(|c| f32::from_ne_bytes([c[0], c[1], c[2], c[3]]))
                 .collect(),
-            DType::F64 => raw
-                .chunks_exact(8)
-                .map(|c| f64::from_ne_bytes(c.try_into().unwrap_or([0; 8])) as f32)
-                .collect(),
-            other => {
-                return Err(WeightsError::Unreadable(format!(
-                    "tensor {name} has dtype {other:?}; float32 expected"
-                )))
-            }
+            DType::F64 => f64s_as_f32(&raw, f64::from_ne_bytes),
+            other => return Err(not_float(&name, other)),
         };
         out.insert(
             name,

@@ -107,19 +107,10 @@ pub fn validate(model: &Rpin, set: &SimbSet, t: usize, device: &Device) -> f64 {
     let cfg = &model.cfg;
     let k = cfg.input_size;
     let windows: Vec<(usize, usize)> = set.windows(k, t).into_iter().step_by(37).take(64).collect();
-    let mut sum = 0.0;
-    let mut n = 0usize;
-    for chunk in windows.chunks(16) {
-        let hb = fill_batch(set, chunk, &[], k, t, cfg.max_num_objs);
-        let (batch, targets) = to_device(&hb, device);
-        let Ok(out) = model.forward(&batch, t, false, None) else {
-            return f64::NAN;
-        };
-        let e = crate::eval::position_errors(&out.boxes, &targets.boxes, &hb.valid);
-        sum += e.iter().map(|s| s.iter().sum::<f64>()).sum::<f64>();
-        n += chunk.len() * t;
-    }
-    sum / n.max(1) as f64 * 1e3
+    let batches = windows
+        .chunks(16)
+        .map(|chunk| Ok(fill_batch(set, chunk, &[], k, t, cfg.max_num_objs)));
+    error_and_accuracy(model, batches, t, device).map_or(f64::NAN, |(e, _)| e)
 }
 
 /// PHYRE validation on dev samples: mean position error x1000 on [0, T] and, with a
@@ -130,16 +121,30 @@ pub fn validate_phyre(
     t: usize,
     device: &Device,
 ) -> Result<(f64, Option<f64>), String> {
-    let cfg = &model.cfg;
     let picked: Vec<&PhyreSample> = set.samples.iter().take(64).collect();
-    let (mut sum, mut n, mut right) = (0.0, 0usize, 0usize);
-    for chunk in picked.chunks(16) {
-        let hb = phyre_batch(chunk, t, cfg.max_num_objs).map_err(|e| e.to_string())?;
+    let batches = picked
+        .chunks(16)
+        .map(|chunk| phyre_batch(chunk, t, model.cfg.max_num_objs).map_err(|e| e.to_string()));
+    error_and_accuracy(model, batches, t, device)
+}
+
+/// Mean position error x1000 over `t` steps of the batches' samples and, with a classifier,
+/// the fraction of samples whose success it predicts right.
+fn error_and_accuracy(
+    model: &Rpin,
+    batches: impl Iterator<Item = Result<HostBatch, String>>,
+    t: usize,
+    device: &Device,
+) -> Result<(f64, Option<f64>), String> {
+    let (mut sum, mut steps, mut samples, mut right) = (0.0, 0usize, 0usize, 0usize);
+    for hb in batches {
+        let hb = hb?;
         let (batch, targets) = to_device(&hb, device);
         let out = model.forward(&batch, t, false, None)?;
         let e = crate::eval::position_errors(&out.boxes, &targets.boxes, &hb.valid);
         sum += e.iter().map(|s| s.iter().sum::<f64>()).sum::<f64>();
-        n += chunk.len() * t;
+        steps += hb.batch * t;
+        samples += hb.batch;
         if let Some(score) = out.score {
             let p = score
                 .into_data()
@@ -153,10 +158,11 @@ pub fn validate_phyre(
                 .count();
         }
     }
-    let acc = cfg
+    let acc = model
+        .cfg
         .has_classifier()
-        .then(|| right as f64 / picked.len().max(1) as f64);
-    Ok((sum / n.max(1) as f64 * 1e3, acc))
+        .then(|| right as f64 / samples.max(1) as f64);
+    Ok((sum / steps.max(1) as f64 * 1e3, acc))
 }
 
 /// Where a PHYRE run keeps its generated samples.

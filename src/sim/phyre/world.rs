@@ -669,6 +669,17 @@ pub fn simulate_with(
             Err(_) => return Ok(Outcome::invalid()),
         },
     };
+    simulate_with_ball(task, ball, stride, record, params)
+}
+
+/// The task's bodies plus `ball`, simulated.
+fn simulate_with_ball(
+    task: &PhyreTask,
+    ball: Option<UserBall>,
+    stride: usize,
+    record: bool,
+    params: &SimParams,
+) -> Result<Outcome, SimError> {
     simulate_bodies(
         task,
         &scene_with_ball(task, ball),
@@ -705,14 +716,7 @@ pub fn simulate_user_ball(
     if !inside || check_ball(task, ball).is_err() {
         return Ok(Outcome::invalid());
     }
-    simulate_bodies(
-        task,
-        &scene_with_ball(task, Some(ball)),
-        Some(ball),
-        stride,
-        record,
-        &SimParams::default(),
-    )
+    simulate_with_ball(task, Some(ball), stride, record, &SimParams::default())
 }
 
 /// Simulate an explicit body list (scene bodies then user balls) with the
