@@ -748,6 +748,22 @@ mod cli {
         dir.join(name)
     }
 
+    /// Output into a pipe nobody reads (`rpin ... | head -1` after head exits) ends the process
+    /// quietly instead of panicking.
+    #[test]
+    fn a_closed_stdout_pipe_is_not_a_panic() {
+        let (reader, writer) = std::io::pipe().expect("pipe");
+        drop(reader);
+        let o = Command::new(env!("CARGO_BIN_EXE_rpin"))
+            .args(["model", "info", "--config", "simb"])
+            .stdout(writer)
+            .output()
+            .expect("run rpin");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{err}");
+        assert_ne!(o.status.code(), Some(101), "{err}");
+    }
+
     #[test]
     fn sim_render_and_bench_commands_work() {
         let out = tmp("d.json");
