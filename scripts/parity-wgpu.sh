@@ -5,8 +5,9 @@
 # (default: tests/fixtures/simb_seed0 and the three folders of ../shared/parity when present).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+lvp=/usr/share/vulkan/icd.d/lvp_icd.x86_64.json
 
-if [ ! -f /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ] && [ "${RPIN_SKIP_APT:-0}" != 1 ]; then
+if [ ! -f "$lvp" ] && [ "${RPIN_SKIP_APT:-0}" != 1 ]; then
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mesa-vulkan-drivers
@@ -19,8 +20,8 @@ CARGO_PROFILE_RELEASE_OPT_LEVEL=1 cargo build --release --features wgpu --bin rp
 
 # Only lavapipe, unless the caller chose drivers: otherwise wgpu may pick a GPU, or fall back to
 # OpenGL on llvmpipe when Vulkan is missing.
-if [ -z "${VK_ICD_FILENAMES:-}" ] && [ -f /usr/share/vulkan/icd.d/lvp_icd.x86_64.json ]; then
-  export VK_ICD_FILENAMES=/usr/share/vulkan/icd.d/lvp_icd.x86_64.json
+if [ -z "${VK_ICD_FILENAMES:-}" ] && [ -f "$lvp" ]; then
+  export VK_ICD_FILENAMES=$lvp
 fi
 if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
   XDG_RUNTIME_DIR=$(mktemp -d)

@@ -735,11 +735,14 @@ fn generation_is_fast_enough() {
 mod cli {
     use std::process::Command;
 
+    fn command(args: &[&str]) -> Command {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_rpin"));
+        c.args(args);
+        c
+    }
+
     fn rpin(args: &[&str]) -> std::process::Output {
-        Command::new(env!("CARGO_BIN_EXE_rpin"))
-            .args(args)
-            .output()
-            .expect("run rpin")
+        command(args).output().expect("run rpin")
     }
 
     fn tmp(name: &str) -> std::path::PathBuf {
@@ -754,8 +757,7 @@ mod cli {
     fn a_closed_stdout_pipe_is_not_a_panic() {
         let (reader, writer) = std::io::pipe().expect("pipe");
         drop(reader);
-        let o = Command::new(env!("CARGO_BIN_EXE_rpin"))
-            .args(["model", "info", "--config", "simb"])
+        let o = command(&["model", "info", "--config", "simb"])
             .stdout(writer)
             .output()
             .expect("run rpin");
