@@ -2,8 +2,10 @@
 # Builds the page's wasm packages (SIMD128 on; no tool downloads anything):
 #   pkg/         the CPU backend (burn flex), which the page always loads;
 #   pkg/webgpu/  the same plus the WebGPU backend (burn-wgpu), fetched by the page only when the
-#                browser offers a WebGPU adapter. Opt-in (RPIN_WEB_GPU=1): it adds a long
-#                compile (cubecl, wgpu) and a 27 MB download.
+#                browser offers a WebGPU adapter (27 MB). Built at opt-level 1 in its own
+#                target folder: its kernels run on the GPU, and from nothing it compiled in 16
+#                minutes on one core against about 40 on two busy ones at opt-level 3.
+#                RPIN_WEB_GPU=0 skips it.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
@@ -24,8 +26,9 @@ build pkg web \
   CARGO_PROFILE_RELEASE_LTO="${RPIN_WEB_LTO:-fat}" CARGO_PROFILE_RELEASE_CODEGEN_UNITS="${RPIN_WEB_CGU:-1}"
 
 webgpu=null
-if [ "${RPIN_WEB_GPU:-0}" = 1 ]; then
-  build pkg/webgpu web,webgpu
+if [ "${RPIN_WEB_GPU:-1}" = 1 ]; then
+  build pkg/webgpu web,webgpu CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}-webgpu" \
+    CARGO_PROFILE_RELEASE_OPT_LEVEL="${RPIN_WEB_GPU_OPT:-1}"
   webgpu='"pkg/webgpu"'
 else
   rm -rf pkg/webgpu

@@ -39,15 +39,24 @@ fn distance(a: &[[f32; 2]], b: &[[f32; 2]]) -> f64 {
         / a.len().max(1) as f64
 }
 
-/// Balls other than the cue that were set moving within the first `steps` frames.
-fn hit_all(traj: &[Vec<[f32; 2]>], steps: usize) -> bool {
+/// How far the least-moved ball other than the cue got from its start (px) within the first
+/// `steps` frames: positive for every strike that hits both, 0 for one that misses one.
+fn least_push(traj: &[Vec<[f32; 2]>], steps: usize) -> f32 {
     let start = &traj[0];
     let end = steps.min(traj.len() - 1);
-    (1..start.len()).all(|b| {
-        traj[..=end].iter().any(|f| {
-            ((f[b][0] - start[b][0]).powi(2) + (f[b][1] - start[b][1]).powi(2)).sqrt() > 0.5
+    (1..start.len())
+        .map(|b| {
+            traj[..=end]
+                .iter()
+                .map(|f| ((f[b][0] - start[b][0]).powi(2) + (f[b][1] - start[b][1]).powi(2)).sqrt())
+                .fold(0.0, f32::max)
         })
-    })
+        .fold(f32::INFINITY, f32::min)
+}
+
+/// Both balls other than the cue were set moving within the first `steps` frames.
+fn hit_all(traj: &[Vec<[f32; 2]>], steps: usize) -> bool {
+    least_push(traj, steps) > 0.5
 }
 
 /// Predicted centres `[candidate][frame][ball]` for frames 0..=horizon: frames 0..k come from
@@ -142,10 +151,12 @@ pub fn plan_simb(
         tm += executed_score(best);
         tr += executed_score(rng.random_range(0..cands.len()));
 
-        // Hitting: strike so that both other balls are hit within 50 steps.
+        // Hitting: strike so that both other balls are hit within 50 steps. A rollout never
+        // keeps a resting ball exactly still, so the model's pick is the strike whose predicted
+        // least-moved ball moves farthest, not the first one past a threshold.
         let chosen = (0..cands.len())
-            .find(|&a| hit_all(&pred[a], 50))
-            .unwrap_or_else(|| rng.random_range(0..cands.len()));
+            .max_by(|&a, &b| least_push(&pred[a], 50).total_cmp(&least_push(&pred[b], 50)))
+            .unwrap_or(0);
         hm += hit_all(&truth[chosen].positions, 50) as usize;
         hr += hit_all(&truth[rng.random_range(0..cands.len())].positions, 50) as usize;
         eprint!("\rplanning: {}/{tasks} tasks", task + 1);
@@ -338,4 +349,27 @@ pub fn plan_phyre(
             solved: 100.0 * random_solved as f64 / n,
         },
     ])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn least_push_is_the_smaller_displacement_of_the_other_balls() {
+        // Cue moves; ball 1 is pushed 3 px by frame 2, ball 2 drifts 0.2 px.
+        let traj = vec![
+            vec![[10.0, 10.0], [20.0, 20.0], [40.0, 40.0]],
+            vec![[12.0, 10.0], [21.0, 20.0], [40.1, 40.0]],
+            vec![[14.0, 10.0], [23.0, 20.0], [40.2, 40.0]],
+        ];
+        assert!((least_push(&traj, 50) - 0.2).abs() < 1e-5);
+        assert!(!hit_all(&traj, 50));
+        // Only the first frame counted: nothing moved yet.
+        assert_eq!(least_push(&traj, 0), 0.0);
+        let mut hit = traj.clone();
+        hit[2][2] = [44.0, 43.0];
+        assert!((least_push(&hit, 50) - 3.0).abs() < 1e-5);
+        assert!(hit_all(&hit, 50));
+    }
 }

@@ -1,5 +1,6 @@
 // Benchmark: 50 SimB (and 20 PHYRE, when available) predictions per backend; medians in
 // window.rpinBench = {simb_ms, phyre_ms, backend, backends: {cpu: {...}, webgpu: {...}}, ...}.
+// ?n=N sets the SimB runs, ?gpu_n=N the WebGPU runs of both models, ?backend=cpu skips WebGPU.
 import { Engine, manifest, webgpuAvailable } from "./client.js";
 
 const $ = (id) => document.getElementById(id);
@@ -29,7 +30,7 @@ async function main() {
   Object.assign(out, { version: info.version, simd: info.simd, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
   const backends = ["cpu"];
-  const last = {};
+  const first = {}; // backend -> its prediction for the first measured table (seed 1000)
   let gpuEngine = null;
   if (params.get("backend") !== "cpu") {
     try {
@@ -57,7 +58,7 @@ async function main() {
     const eng = gpu ? gpuEngine : engine;
     const r = await eng.call("bench", { backend: b, n: runs, warm: gpu ? 1 : 3, warmSteps: gpu ? 2 : 20, steps: 20, balls: 3 });
     out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3 } };
-    last[b] = r.last;
+    first[b] = r.first;
     row(b, "SimB", r);
     const phyreUrl = params.get("phyre_weights") || (built0 && built0.weights && built0.weights.phyre);
     if (info.hasPhyre && phyreUrl) {
@@ -65,7 +66,7 @@ async function main() {
         status(`PHYRE on ${b}: loading the model…`);
         await eng.call("phyreLoad", { weightsUrl: phyreUrl, backend: b });
         status(`PHYRE on ${b}: 20 predictions…`);
-        const p = await eng.call("benchPhyre", { backend: b, n: 20, warm: 2 });
+        const p = await eng.call("benchPhyre", { backend: b, n: gpu ? Number(params.get("gpu_n")) || 20 : 20, warm: gpu ? 1 : 2 });
         out.backends[b].phyre_ms = p.median_ms;
         out.backends[b].phyre = { n: p.n, min_ms: p.min_ms, max_ms: p.max_ms };
         row(b, "PHYRE", p);
@@ -74,8 +75,8 @@ async function main() {
       }
     }
   }
-  if (last.cpu && last.webgpu) {
-    out.webgpu_vs_cpu_max_px = Math.max(...last.cpu.map((v, i) => Math.abs(v - last.webgpu[i])));
+  if (first.cpu && first.webgpu) {
+    out.webgpu_vs_cpu_max_px = Math.max(...first.cpu.map((v, i) => Math.abs(v - first.webgpu[i])));
   }
   const best = Object.entries(out.backends).sort((a, b) => a[1].simb_ms - b[1].simb_ms)[0];
   out.backend = best[0];

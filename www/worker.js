@@ -186,9 +186,12 @@ async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3, warmSte
   const m = model(backend);
   const k = m.historyFrames;
   const times = [];
-  let last = null;
+  let first = null;
   for (let i = 0; i < warm + n; i++) {
-    const scene = JSON.parse(wasm.simbScene(balls, 1000 + i));
+    // Measured runs use the same tables (seeds 1000...) whatever the warm-up, so backends'
+    // first measured predictions can be compared.
+    const seed = i < warm ? 900 + i : 1000 + i - warm;
+    const scene = JSON.parse(wasm.simbScene(balls, seed));
     const vel = new Float32Array(balls * 2);
     vel[2 * scene.cue] = scene.velocity[0];
     vel[2 * scene.cue + 1] = scene.velocity[1];
@@ -198,10 +201,10 @@ async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3, warmSte
     const p = await m.predictSimb(video, balls, st);
     const dt = performance.now() - t0;
     if (p.length !== st * balls * 2) throw new Error("bench: wrong prediction size");
-    last = p;
+    if (i === warm) first = p;
     if (i >= warm) times.push(dt);
   }
-  return { backend, n, steps, balls, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), times, last: last && Array.from(last) };
+  return { backend, n, steps, balls, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), times, first: first && Array.from(first) };
 }
 
 // PHYRE -----------------------------------------------------------------------------------------

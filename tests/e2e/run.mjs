@@ -346,12 +346,20 @@ async function run(name, flags, { expectBackend, benchN }) {
     // Benchmark page.
     const pb = await context.newPage();
     const benchErrors = watchConsole(pb, `${name}/bench`);
-    await pb.goto(`${server.url}bench.html?n=${benchN}&backend=cpu${phyreOn && benchN >= 50 ? "&phyre_weights=weights/phyre-test.safetensors" : ""}`);
-    await pb.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
+    // Where WebGPU works, the bench runs on it too, once per model (a software adapter takes
+    // seconds per prediction).
+    const gpuBench = expectBackend === "webgpu" && r.webgpu && r.webgpu.ok;
+    await pb.goto(`${server.url}bench.html?n=${benchN}${gpuBench ? "&gpu_n=1" : "&backend=cpu"}${phyreOn && benchN >= 50 ? "&phyre_weights=weights/phyre-test.safetensors" : ""}`);
+    await pb.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: gpuBench ? 400000 : 120000 });
     const bench = await pb.evaluate(() => window.rpinBench);
     check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}${bench.phyre_ms ? `, PHYRE (untrained phyre-small) ${bench.phyre_ms.toFixed(1)} ms` : ""}`);
     r.bench = bench;
     for (const [b, v] of Object.entries(bench.backends)) log(`bench ${b}: SimB median ${v.simb_ms.toFixed(1)} ms${v.phyre_ms ? `, PHYRE ${v.phyre_ms.toFixed(1)} ms` : ""}`);
+    if (gpuBench) {
+      const g = bench.backends.webgpu;
+      check(g && g.simb_ms > 0 && (!phyreOn || g.phyre_ms > 0) && bench.webgpu_vs_cpu_max_px < 1e-2,
+        `bench on WebGPU: SimB ${g ? g.simb_ms.toFixed(0) : "-"} ms, PHYRE ${g && g.phyre_ms ? g.phyre_ms.toFixed(0) : "-"} ms, max diff to CPU ${bench.webgpu_vs_cpu_max_px} px ${JSON.stringify(bench.errors)}`);
+    }
     await pb.screenshot({ path: join(out, `bench-${name}.png`), fullPage: true });
     check(benchErrors.length === 0, "bench: no console errors");
     await pb.close();
