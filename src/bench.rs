@@ -69,8 +69,9 @@ pub struct ModelTimes {
     pub rollout_ms: f64,
 }
 
-/// Batch-1 eval timings: encoder (backbone + RoIAlign + roi2state), one rollout step, and the
-/// whole prediction for `steps` steps.
+/// Batch-1 eval timings: encoder (backbone + RoIAlign + roi2state), one rollout step (the
+/// `steps`-step prediction's extra time over a 1-step one, per extra step), and the whole
+/// prediction for `steps` steps.
 pub fn model_times(
     cfg: &RpinConfig,
     steps: usize,
@@ -98,7 +99,7 @@ pub fn model_times(
     let (e, o, f) = (median(enc), median(one), median(full));
     Ok(ModelTimes {
         backbone_ms: e,
-        step_ms: (o - e).max(0.0),
+        step_ms: ((f - o) / (steps.max(2) - 1) as f64).max(0.0),
         rollout_ms: f,
     })
 }

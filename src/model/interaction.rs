@@ -5,7 +5,7 @@
 //! validity, and convolves. A conv is linear, so `conv([x_i, x_j] * v) = v * (A x_i + B x_j) + b`
 //! with `A`, `B` the two halves of the kernel: we run `A` and `B` once per object (O convs, not
 //! O(O-1)) and form the pairs by broadcasting. Invalid pairs still add `ReLU(b)`, as officially.
-//! Every conv runs as a matrix on the flattened `P x P` state (`Conv::dense`).
+//! Every conv runs on the flattened `P x P` states as a matmul (`Kernel`: unrolled, or im2col).
 
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
@@ -51,8 +51,9 @@ impl Unit {
     /// The first pair layer without bias, on `x_i` and `x_j` at once: `x -> [A x, B x]`
     /// (`[n, 2F]`), with `A`, `B` the receiver and sender halves of the weight.
     fn split(&self, p: usize, unroll: bool) -> Kernel {
-        match self.flat(p, unroll).kernel {
-            Kernel::Matrix(m) => {
+        match self {
+            Unit::Lin(l) => {
+                let m = l.weight_t.clone();
                 let [f2, f] = m.dims();
                 let h = f2 / 2;
                 Kernel::Matrix(Tensor::cat(
@@ -60,15 +61,12 @@ impl Unit {
                     1,
                 ))
             }
-            Kernel::Conv { w, pad, p } => {
+            Unit::Conv(c) => {
+                let w = &c.weight;
                 let [cout, cin2, k, _] = w.dims();
                 let a = w.clone().slice([0..cout, 0..cin2 / 2, 0..k, 0..k]);
-                let b = w.slice([0..cout, cin2 / 2..cin2, 0..k, 0..k]);
-                Kernel::Conv {
-                    w: Tensor::cat(vec![a, b], 0),
-                    pad,
-                    p,
-                }
+                let b = w.clone().slice([0..cout, cin2 / 2..cin2, 0..k, 0..k]);
+                Kernel::conv(&Tensor::cat(vec![a, b], 0), c.padding, p, unroll)
             }
         }
     }

@@ -6,7 +6,7 @@ use std::cell::RefCell;
 use burn::tensor::activation::relu;
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::{ConvOptions, PadMode};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 
 /// What a visited tensor is: trainable, or a BatchNorm running statistic.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,7 +117,7 @@ impl Conv {
     /// This conv on `p x p` maps (stride 1, size-preserving padding) as a layer on
     /// `(c, y, x)`-flattened features; `unroll` asks for the matrix form where it costs no
     /// extra arithmetic (worth it on many rows: measured 1.6x faster SimB training at batch 32,
-    /// but slower than the conv at batch 1).
+    /// but slower than a conv at batch 1).
     pub fn flat(&self, p: usize, unroll: bool) -> FlatLayer {
         let [cout, _, k, _] = self.weight.dims();
         debug_assert!(self.stride == 1 && k == 2 * self.padding + 1);
@@ -127,16 +127,10 @@ impl Conv {
             .reshape([cout, 1])
             .expand([cout, p * p])
             .reshape([cout * p * p]);
-        let kernel = if unroll && p * p <= k * k {
-            Kernel::Matrix(unrolled(&self.weight, self.padding, p))
-        } else {
-            Kernel::Conv {
-                w: self.weight.clone(),
-                pad: self.padding,
-                p,
-            }
-        };
-        FlatLayer { kernel, bias }
+        FlatLayer {
+            kernel: Kernel::conv(&self.weight, self.padding, p, unroll),
+            bias,
+        }
     }
 
     pub fn options(&self) -> ConvOptions<2> {
@@ -181,20 +175,70 @@ pub fn unrolled(weight: &Tensor<4>, pad: usize, p: usize) -> Tensor<2> {
 pub enum Kernel {
     /// One matmul: a linear layer, or an unrolled conv (see `Conv::flat`).
     Matrix(Tensor<2>),
-    /// A conv on the states viewed as `[n, Cin, p, p]`.
-    Conv { w: Tensor<4>, pad: usize, p: usize },
+    /// A conv on `p x p` states as one gather and one matmul (im2col): `index` picks each
+    /// output pixel's `Cin x k x k` inputs, taps in the padding reading a zero column appended
+    /// at `Cin*p*p`; `w` is the kernel as `[Cin*k*k, Cout]`. On these tiny maps it beats the
+    /// backend's conv, whose per-call overhead dominates (measured 1.3-2.6x per layer).
+    Patches {
+        index: Box<Tensor<1, Int>>,
+        w: Tensor<2>,
+        p: usize,
+    },
 }
 
 impl Kernel {
+    /// A stride-1, size-preserving conv kernel `[Cout, Cin, k, k]` on `p x p` states; `unroll`
+    /// as in `Conv::flat`.
+    pub fn conv(weight: &Tensor<4>, pad: usize, p: usize, unroll: bool) -> Kernel {
+        let [cout, cin, k, _] = weight.dims();
+        if unroll && p * p <= k * k {
+            return Kernel::Matrix(unrolled(weight, pad, p));
+        }
+        let pp = p * p;
+        let zero = (cin * pp) as i64;
+        let mut index = Vec::with_capacity(pp * cin * k * k);
+        for oy in 0..p {
+            for ox in 0..p {
+                for ci in 0..cin {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let y = (oy + ky).checked_sub(pad).filter(|&y| y < p);
+                            let x = (ox + kx).checked_sub(pad).filter(|&x| x < p);
+                            index.push(match (y, x) {
+                                (Some(y), Some(x)) => (ci * pp + y * p + x) as i64,
+                                _ => zero,
+                            });
+                        }
+                    }
+                }
+            }
+        }
+        let len = index.len();
+        Kernel::Patches {
+            index: Box::new(Tensor::from_data(
+                TensorData::new(index, [len]),
+                &weight.device(),
+            )),
+            w: weight.clone().reshape([cout, cin * k * k]).transpose(),
+            p,
+        }
+    }
+
     pub fn apply(&self, x: Tensor<2>) -> Tensor<2> {
         match self {
             Kernel::Matrix(m) => x.matmul(m.clone()),
-            Kernel::Conv { w, pad, p } => {
-                let [n, f] = x.dims();
-                let [cout, cin, _, _] = w.dims();
-                let opts = ConvOptions::new([1, 1], [*pad, *pad], [1, 1], 1);
-                conv2d(x.reshape([n, cin, *p, *p]), w.clone(), None, opts)
-                    .reshape([n, cout * f / cin])
+            Kernel::Patches { index, w, p } => {
+                let [n, _] = x.dims();
+                let [ckk, cout] = w.dims();
+                let pp = p * p;
+                let zero = Tensor::zeros([n, 1], &x.device());
+                Tensor::cat(vec![x, zero], 1)
+                    .select(1, (**index).clone())
+                    .reshape([n * pp, ckk])
+                    .matmul(w.clone())
+                    .reshape([n, pp, cout])
+                    .swap_dims(1, 2)
+                    .reshape([n, cout * pp])
             }
         }
     }
@@ -321,16 +365,43 @@ pub struct ConvRelu {
 }
 
 impl ConvRelu {
-    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<4> {
-        for l in &self.layers {
-            x = relu(l.forward(x));
-        }
-        x
-    }
-
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
         for (i, l) in self.layers.iter_mut().enumerate() {
             l.visit(&join(prefix, &(2 * i).to_string()), v);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every flattened form of a conv computes what the backend's conv computes.
+    #[test]
+    fn flattened_convs_match_conv2d() {
+        let device = Device::flex();
+        let mut init = Init::new(3);
+        for (n, cin, cout, k, pad, p) in [
+            (3, 4, 5, 3, 1, 3),
+            (2, 3, 4, 3, 1, 5),
+            (4, 6, 2, 1, 0, 3),
+            (1, 2, 3, 3, 1, 1),
+        ] {
+            let conv = Conv::new(cin, cout, k, 1, pad, &mut init, &device);
+            let x = tensor(init.uniform(n * cin * p * p, 1.0), [n, cin, p, p], &device);
+            let want = conv.forward(x.clone()).reshape([n, cout * p * p]);
+            for unroll in [false, true] {
+                let got = conv
+                    .flat(p, unroll)
+                    .kernel
+                    .apply(x.clone().reshape([n, cin * p * p]))
+                    + conv.flat(p, unroll).bias.unsqueeze::<2>();
+                let diff = (got - want.clone()).abs().max().into_scalar::<f32>();
+                assert!(
+                    diff < 1e-5,
+                    "n{n} {cin}->{cout} k{k} p{p} unroll {unroll}: {diff}"
+                );
+            }
         }
     }
 }

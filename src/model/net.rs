@@ -37,6 +37,7 @@ struct Prepared {
     unroll: bool,
     roi2state: Vec<FlatLayer>,
     graph: Vec<PreparedNet>,
+    predictor: Vec<FlatLayer>,
 }
 
 /// One batch of model inputs.
@@ -276,6 +277,12 @@ impl Rpin {
                 .map(|c| c.flat(p, unroll))
                 .collect(),
             graph: self.graph.iter().map(|g| g.prepare(p, unroll)).collect(),
+            predictor: self
+                .predictor
+                .layers
+                .iter()
+                .map(|c| c.flat(p, unroll))
+                .collect(),
         };
         if !self.device().is_autodiff() {
             *self.prepared.borrow_mut() = Some(prepared.clone());
@@ -444,10 +451,10 @@ impl Rpin {
                 }
             }
             // Channel concatenation of the slots is concatenation of the flattened states.
-            let s = self
+            let s = prepared
                 .predictor
-                .forward(Tensor::cat(c, 1).reshape([b * o, n * d, p, p]))
-                .reshape([b * o, f]);
+                .iter()
+                .fold(Tensor::cat(c, 1), |x, l| l.forward(x));
             if step == 0 {
                 if let Some(t) = trace.as_deref_mut() {
                     t.tensors
