@@ -5,7 +5,7 @@
 #                browser offers a WebGPU adapter (27 MB). Built at opt-level 1 in its own
 #                target folder: its kernels run on the GPU, and from nothing it compiled in 16
 #                minutes on one core against about 40 on two busy ones at opt-level 3.
-#                RPIN_WEB_GPU=0 skips it.
+#                RPIN_WEB_GPU=0 skips it; RPIN_WEB_GPU_OPT sets its opt-level.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
