@@ -154,8 +154,9 @@ pub fn plan_simb(
         // Hitting: strike so that both other balls are hit within 50 steps. A rollout never
         // keeps a resting ball exactly still, so the model's pick is the strike whose predicted
         // least-moved ball moves farthest, not the first one past a threshold.
+        let push: Vec<f32> = pred.iter().map(|p| least_push(p, 50)).collect();
         let chosen = (0..cands.len())
-            .max_by(|&a, &b| least_push(&pred[a], 50).total_cmp(&least_push(&pred[b], 50)))
+            .max_by(|&a, &b| push[a].total_cmp(&push[b]))
             .unwrap_or(0);
         hm += hit_all(&truth[chosen].positions, 50) as usize;
         hr += hit_all(&truth[rng.random_range(0..cands.len())].positions, 50) as usize;

@@ -29,6 +29,7 @@ async function main() {
   const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
   Object.assign(out, { version: info.version, simd: info.simd, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
+  const gpuN = Number(params.get("gpu_n")) || 0; // 0: as many as on the CPU
   const backends = ["cpu"];
   const first = {}; // backend -> its prediction for the first measured table (seed 1000)
   let gpuEngine = null;
@@ -52,7 +53,7 @@ async function main() {
   }
   for (const b of backends) {
     const gpu = b === "webgpu";
-    const runs = gpu ? Number(params.get("gpu_n")) || n : n;
+    const runs = gpu ? gpuN || n : n;
     status(`SimB on ${b}: ${runs} predictions…`);
     // WebGPU warms up on a 2-step rollout (that compiles every shader).
     const eng = gpu ? gpuEngine : engine;
@@ -65,8 +66,9 @@ async function main() {
       try {
         status(`PHYRE on ${b}: loading the model…`);
         await eng.call("phyreLoad", { weightsUrl: phyreUrl, backend: b });
-        status(`PHYRE on ${b}: 20 predictions…`);
-        const p = await eng.call("benchPhyre", { backend: b, n: gpu ? Number(params.get("gpu_n")) || 20 : 20, warm: gpu ? 1 : 2 });
+        const phyreRuns = gpu ? gpuN || 20 : 20;
+        status(`PHYRE on ${b}: ${phyreRuns} predictions…`);
+        const p = await eng.call("benchPhyre", { backend: b, n: phyreRuns, warm: gpu ? 1 : 2 });
         out.backends[b].phyre_ms = p.median_ms;
         out.backends[b].phyre = { n: p.n, min_ms: p.min_ms, max_ms: p.max_ms };
         row(b, "PHYRE", p);

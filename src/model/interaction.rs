@@ -11,7 +11,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::config::Interaction;
-use super::layers::{join, Conv, FlatLayer, Init, Kernel, Lin, Visitor};
+use super::layers::{chain, join, Conv, FlatLayer, Init, Kernel, Lin, Visitor};
 
 /// One `Conv2d + ReLU` (conv mode) or `Linear + ReLU` on the flattened state (vector mode).
 pub enum Unit {
@@ -187,13 +187,6 @@ pub struct PreparedNet {
     self_dynamics: Vec<FlatLayer>,
     affector: Vec<FlatLayer>,
     aggregator: Vec<FlatLayer>,
-}
-
-fn chain(layers: &[FlatLayer], mut x: Tensor<2>) -> Tensor<2> {
-    for l in layers {
-        x = l.forward(x);
-    }
-    x
 }
 
 impl PreparedNet {

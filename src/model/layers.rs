@@ -257,6 +257,14 @@ impl FlatLayer {
     }
 }
 
+/// The layers one after another.
+pub fn chain(layers: &[FlatLayer], mut x: Tensor<2>) -> Tensor<2> {
+    for l in layers {
+        x = l.forward(x);
+    }
+    x
+}
+
 /// Fully connected layer; the weight is kept as `[in, out]` so the forward is one matmul.
 pub struct Lin {
     pub weight_t: Tensor<2>,
@@ -391,11 +399,9 @@ mod tests {
             let x = tensor(init.uniform(n * cin * p * p, 1.0), [n, cin, p, p], &device);
             let want = conv.forward(x.clone()).reshape([n, cout * p * p]);
             for unroll in [false, true] {
-                let got = conv
-                    .flat(p, unroll)
-                    .kernel
-                    .apply(x.clone().reshape([n, cin * p * p]))
-                    + conv.flat(p, unroll).bias.unsqueeze::<2>();
+                let flat = conv.flat(p, unroll);
+                let got = flat.kernel.apply(x.clone().reshape([n, cin * p * p]))
+                    + flat.bias.unsqueeze::<2>();
                 let diff = (got - want.clone()).abs().max().into_scalar::<f32>();
                 assert!(
                     diff < 1e-5,

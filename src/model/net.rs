@@ -10,7 +10,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use super::backbone::Hourglass;
 use super::config::RpinConfig;
 use super::interaction::{InterNet, Pairs, PreparedNet};
-use super::layers::{join, Conv, ConvRelu, FlatLayer, Init, Lin, Visitor};
+use super::layers::{chain, join, Conv, ConvRelu, FlatLayer, Init, Lin, Visitor};
 use super::roi_align::{roi_align, Roi};
 
 pub struct Rpin {
@@ -346,10 +346,7 @@ impl Rpin {
             self.cfg.roi_pool_sampling_ratio,
         );
         let [r, c, p, _] = pooled.dims();
-        let mut state = pooled.clone().reshape([r, c * p * p]);
-        for l in roi2state {
-            state = l.forward(state);
-        }
+        let state = chain(roi2state, pooled.clone().reshape([r, c * p * p]));
         let state = state.reshape([r, self.cfg.in_feat_dim, p, p]);
         if let Some(t) = trace {
             t.tensors.push(("backbone_out".into(), feats));
@@ -451,10 +448,7 @@ impl Rpin {
                 }
             }
             // Channel concatenation of the slots is concatenation of the flattened states.
-            let s = prepared
-                .predictor
-                .iter()
-                .fold(Tensor::cat(c, 1), |x, l| l.forward(x));
+            let s = chain(&prepared.predictor, Tensor::cat(c, 1));
             if step == 0 {
                 if let Some(t) = trace.as_deref_mut() {
                     t.tensors
