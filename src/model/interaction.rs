@@ -7,6 +7,8 @@
 //! O(O-1)) and form the pairs by broadcasting. Invalid pairs still add `ReLU(b)`, as officially.
 //! Every conv runs on the flattened `P x P` states as a matmul (`Kernel`: unrolled, or im2col).
 
+use std::ops::Range;
+
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
@@ -48,26 +50,30 @@ impl Unit {
         }
     }
 
-    /// The first pair layer without bias, on `x_i` and `x_j` at once: `x -> [A x, B x]`
-    /// (`[n, 2F]`), with `A`, `B` the receiver and sender halves of the weight.
-    fn split(&self, p: usize, unroll: bool) -> Kernel {
+    /// The unit's weight on input channels `r` only (no bias), to be fused by `fuse`.
+    fn inputs(&self, r: Range<usize>, p: usize) -> Part {
         match self {
-            Unit::Lin(l) => {
-                let m = l.weight_t.clone();
-                let [f2, f] = m.dims();
-                let h = f2 / 2;
-                Kernel::Matrix(Tensor::cat(
-                    vec![m.clone().slice([0..h, 0..f]), m.slice([h..f2, 0..f])],
-                    1,
-                ))
-            }
             Unit::Conv(c) => {
-                let w = &c.weight;
-                let [cout, cin2, k, _] = w.dims();
-                let a = w.clone().slice([0..cout, 0..cin2 / 2, 0..k, 0..k]);
-                let b = w.clone().slice([0..cout, cin2 / 2..cin2, 0..k, 0..k]);
-                Kernel::conv(&Tensor::cat(vec![a, b], 0), c.padding, p, unroll)
+                let [cout, _, k, _] = c.weight.dims();
+                Part::Conv(c.weight.clone().slice([0..cout, r, 0..k, 0..k]), c.padding)
             }
+            Unit::Lin(l) => {
+                let [_, dout] = l.weight_t.dims();
+                let pp = p * p;
+                Part::Lin(
+                    l.weight_t
+                        .clone()
+                        .slice([r.start * pp..r.end * pp, 0..dout]),
+                )
+            }
+        }
+    }
+
+    /// The bias laid out like the flattened output.
+    fn flat_bias(&self, p: usize) -> Tensor<1> {
+        match self {
+            Unit::Conv(c) => c.flat_bias(p),
+            Unit::Lin(l) => l.bias.clone(),
         }
     }
 
@@ -76,6 +82,33 @@ impl Unit {
             Unit::Conv(c) => c.visit(prefix, v),
             Unit::Lin(l) => l.visit(prefix, v),
         }
+    }
+}
+
+/// Part of a unit's weight (see `Unit::inputs`).
+enum Part {
+    Conv(Tensor<4>, usize),
+    Lin(Tensor<2>),
+}
+
+/// Parts applied to the same input as one kernel whose outputs are the parts' outputs side by
+/// side (one gather and one wide matmul instead of one per part). All parts share one mode, as
+/// every unit of a network does.
+fn fuse(parts: Vec<Part>, p: usize, unroll: bool) -> Kernel {
+    let (mut convs, mut lins, mut pad) = (Vec::new(), Vec::new(), 0);
+    for part in parts {
+        match part {
+            Part::Conv(w, pd) => {
+                pad = pd;
+                convs.push(w);
+            }
+            Part::Lin(m) => lins.push(m),
+        }
+    }
+    if lins.is_empty() {
+        Kernel::conv(&Tensor::cat(convs, 0), pad, p, unroll)
+    } else {
+        Kernel::Matrix(Tensor::cat(lins, 1))
     }
 }
 
@@ -114,6 +147,8 @@ impl Stack {
 }
 
 pub struct InterNet {
+    /// State channels.
+    d: usize,
     self_dynamics: Stack,
     rel_dynamics: Stack,
     affector: Stack,
@@ -139,6 +174,7 @@ impl InterNet {
             cfg.roi_pool_size,
         );
         InterNet {
+            d,
             self_dynamics: Stack::new(m, d, d, cfg.n_extra_selfd_f, k, pad, p, init, device),
             rel_dynamics: Stack::new(m, 2 * d, d, cfg.n_extra_reld_f, k, pad, p, init, device),
             affector: Stack::new(m, d, d, cfg.n_extra_affector_f, k, pad, p, init, device),
@@ -158,15 +194,32 @@ impl InterNet {
 
     /// The network's layers on flattened `P x P` states, for one forward pass.
     pub fn prepare(&self, p: usize, unroll: bool) -> PreparedNet {
-        let rel = &self.rel_dynamics.0;
-        let bias = rel[0].flat(p, unroll).bias;
+        let d = self.d;
+        let (rel, selfd, agg) = (
+            &self.rel_dynamics.0,
+            &self.self_dynamics.0,
+            &self.aggregator.0,
+        );
+        let rest = |units: &[Unit]| units.iter().map(|u| u.flat(p, unroll)).collect();
         PreparedNet {
-            pair: rel[0].split(p, unroll),
-            pair_bias: bias,
-            rel_rest: rel[1..].iter().map(|u| u.flat(p, unroll)).collect(),
-            self_dynamics: self.self_dynamics.flat(p, unroll),
+            xside: fuse(
+                vec![
+                    rel[0].inputs(0..d, p),
+                    rel[0].inputs(d..2 * d, p),
+                    selfd[0].inputs(0..d, p),
+                    agg[0].inputs(d..2 * d, p),
+                ],
+                p,
+                unroll,
+            ),
+            pair_bias: rel[0].flat_bias(p),
+            rel_rest: rest(&rel[1..]),
+            self_bias: selfd[0].flat_bias(p),
+            self_rest: rest(&selfd[1..]),
             affector: self.affector.flat(p, unroll),
-            aggregator: self.aggregator.flat(p, unroll),
+            agg_a: fuse(vec![agg[0].inputs(0..d, p)], p, unroll),
+            agg_bias: agg[0].flat_bias(p),
+            agg_rest: rest(&agg[1..]),
         }
     }
 
@@ -178,15 +231,23 @@ impl InterNet {
     }
 }
 
-/// One slot's interaction network on flattened states (see `Conv::flat`).
+/// One slot's interaction network on flattened states (see `Conv::flat`). The first layers of
+/// the pair, self-dynamics and aggregator stacks all read `x` (the aggregator reads `[a, x]`, so
+/// its `x` half is linear in `x` alone): they run as one kernel, `xside`.
 #[derive(Clone)]
 pub struct PreparedNet {
-    pair: Kernel,
+    /// `x -> [A x, B x, S x, G x]` without biases: the pair layer's receiver and sender halves,
+    /// the first self-dynamics layer, and the `x` half of the first aggregator layer.
+    xside: Kernel,
     pair_bias: Tensor<1>,
     rel_rest: Vec<FlatLayer>,
-    self_dynamics: Vec<FlatLayer>,
+    self_bias: Tensor<1>,
+    self_rest: Vec<FlatLayer>,
     affector: Vec<FlatLayer>,
-    aggregator: Vec<FlatLayer>,
+    /// The `a` half of the first aggregator layer.
+    agg_a: Kernel,
+    agg_bias: Tensor<1>,
+    agg_rest: Vec<FlatLayer>,
 }
 
 impl PreparedNet {
@@ -194,17 +255,128 @@ impl PreparedNet {
     pub fn forward(&self, x: Tensor<2>, batch: usize, pairs: &Pairs) -> Tensor<2> {
         let [bo, f] = x.dims();
         let o = bo / batch;
-        let uv = self.pair.apply(x.clone());
-        let u = uv.clone().slice([0..bo, 0..f]).reshape([batch, o, 1, f]);
-        let v = uv.slice([0..bo, f..2 * f]).reshape([batch, 1, o, f]);
+        let z = self.xside.apply(x);
+        let part = |i: usize| z.clone().slice([0..bo, i * f..(i + 1) * f]);
+        let u = part(0).reshape([batch, o, 1, f]);
+        let v = part(1).reshape([batch, 1, o, f]);
         let mut r =
             relu((u + v) * pairs.valid.clone() + self.pair_bias.clone().reshape([1, 1, 1, f]));
         if !self.rel_rest.is_empty() {
             r = chain(&self.rel_rest, r.reshape([batch * o * o, f])).reshape([batch, o, o, f]);
         }
         let r = (r * pairs.offdiag.clone()).sum_dim(2).reshape([bo, f]);
-        let s = chain(&self.self_dynamics, x.clone());
+        let s = chain(
+            &self.self_rest,
+            relu(part(2) + self.self_bias.clone().unsqueeze::<2>()),
+        );
         let a = chain(&self.affector, s + r);
-        chain(&self.aggregator, Tensor::cat(vec![a, x], 1))
+        let g = relu(self.agg_a.apply(a) + part(3) + self.agg_bias.clone().unsqueeze::<2>());
+        chain(&self.agg_rest, g)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::config::RpinConfig;
+    use crate::model::layers::tensor;
+    use burn::tensor::TensorData;
+
+    impl Unit {
+        /// The unit with its ReLU on `[N, C, P, P]` maps, as the official `nn.Sequential`.
+        fn reference(&self, x: Tensor<4>) -> Tensor<4> {
+            match self {
+                Unit::Conv(c) => relu(c.forward(x)),
+                Unit::Lin(l) => {
+                    let [n, c, p, _] = x.dims();
+                    let y = relu(l.forward(x.reshape([n, c * p * p])));
+                    let [_, out] = y.dims();
+                    y.reshape([n, out / (p * p), p, p])
+                }
+            }
+        }
+    }
+
+    fn stack(s: &Stack, mut x: Tensor<4>) -> Tensor<4> {
+        for u in &s.0 {
+            x = u.reference(x);
+        }
+        x
+    }
+
+    /// The official formula, pair by pair: `r_i = sum_{j != i} f_R([x_i, x_j] * v_ij)`,
+    /// `out_i = f_A([f_Z(f_O(x_i) + r_i), x_i])`.
+    fn reference(net: &InterNet, x: Tensor<4>, b: usize, valid: &[f32]) -> Tensor<4> {
+        let [bo, _, _, _] = x.dims();
+        let o = bo / b;
+        let obj = |k: usize| x.clone().slice([k..k + 1]);
+        let mut out = Vec::new();
+        for bi in 0..b {
+            for i in 0..o {
+                let xi = obj(bi * o + i);
+                let mut r = stack(&net.self_dynamics, xi.clone()).zeros_like();
+                for j in (0..o).filter(|&j| j != i) {
+                    let v = valid[(bi * o + i) * o + j];
+                    let pair = Tensor::cat(vec![xi.clone(), obj(bi * o + j)], 1).mul_scalar(v);
+                    r = r + stack(&net.rel_dynamics, pair);
+                }
+                let a = stack(&net.affector, stack(&net.self_dynamics, xi.clone()) + r);
+                out.push(stack(&net.aggregator, Tensor::cat(vec![a, xi], 1)));
+            }
+        }
+        Tensor::cat(out, 0)
+    }
+
+    /// The prepared network (fused first layers, pairs by broadcasting) computes the official
+    /// formula, in both interaction modes, with extra layers everywhere and invalid pairs.
+    #[test]
+    fn prepared_net_matches_the_pairwise_formula() {
+        let device = Device::flex();
+        for mode in [Interaction::Conv, Interaction::Vector] {
+            let mut cfg = RpinConfig::simb();
+            cfg.interaction = mode;
+            cfg.in_feat_dim = 4;
+            cfg.roi_pool_size = 3;
+            cfg.n_extra_selfd_f = 1;
+            cfg.n_extra_reld_f = 1;
+            cfg.n_extra_affector_f = 1;
+            cfg.n_extra_aggregator_f = 1;
+            let mut init = Init::new(7);
+            let net = InterNet::new(&cfg, &mut init, &device);
+            let (b, o, d, p) = (2, 3, 4, 3);
+            let x = tensor(
+                init.uniform(b * o * d * p * p, 1.0),
+                [b * o, d, p, p],
+                &device,
+            );
+            // Object 2 of the second sample is padding: its pairs are invalid.
+            let valid: Vec<f32> = (0..b * o * o)
+                .map(|k| {
+                    let (bi, i, j) = (k / (o * o), k / o % o, k % o);
+                    if i == j || (bi == 1 && (i == 2 || j == 2)) {
+                        0.0
+                    } else {
+                        1.0
+                    }
+                })
+                .collect();
+            let off: Vec<f32> = (0..o * o)
+                .map(|k| if k / o == k % o { 0.0 } else { 1.0 })
+                .collect();
+            let pairs = Pairs {
+                valid: Tensor::from_data(TensorData::new(valid.clone(), [b, o, o, 1]), &device),
+                offdiag: Tensor::from_data(TensorData::new(off, [1, o, o, 1]), &device),
+            };
+            let want = reference(&net, x.clone(), b, &valid).reshape([b * o, d * p * p]);
+            for unroll in [false, true] {
+                let got = net.prepare(p, unroll).forward(
+                    x.clone().reshape([b * o, d * p * p]),
+                    b,
+                    &pairs,
+                );
+                let diff = (got - want.clone()).abs().max().into_scalar::<f32>();
+                assert!(diff < 1e-5, "{mode:?} unroll {unroll}: {diff}");
+            }
+        }
     }
 }

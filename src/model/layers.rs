@@ -119,18 +119,22 @@ impl Conv {
     /// extra arithmetic (worth it on many rows: measured 1.6x faster SimB training at batch 32,
     /// but slower than a conv at batch 1).
     pub fn flat(&self, p: usize, unroll: bool) -> FlatLayer {
-        let [cout, _, k, _] = self.weight.dims();
+        let [_, _, k, _] = self.weight.dims();
         debug_assert!(self.stride == 1 && k == 2 * self.padding + 1);
-        let bias = self
-            .bias
+        FlatLayer {
+            kernel: Kernel::conv(&self.weight, self.padding, p, unroll),
+            bias: self.flat_bias(p),
+        }
+    }
+
+    /// The bias laid out like the `(c, y, x)`-flattened output on `p x p` maps.
+    pub fn flat_bias(&self, p: usize) -> Tensor<1> {
+        let [cout] = self.bias.dims();
+        self.bias
             .clone()
             .reshape([cout, 1])
             .expand([cout, p * p])
-            .reshape([cout * p * p]);
-        FlatLayer {
-            kernel: Kernel::conv(&self.weight, self.padding, p, unroll),
-            bias,
-        }
+            .reshape([cout * p * p])
     }
 
     pub fn options(&self) -> ConvOptions<2> {

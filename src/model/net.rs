@@ -407,6 +407,9 @@ impl Rpin {
         if let Some(bad) = batch.rois.iter().flatten().find(|v| !v.is_finite()) {
             return Err(format!("RoI coordinate {bad} is not finite"));
         }
+        if num_rollouts == 0 {
+            return Err("the rollout needs at least one step".into());
+        }
         if cfg.has_classifier() && num_rollouts < cfg.min_rollouts_for_classifier() {
             return Err(format!(
                 "the success classifier needs at least {} rollout steps",
@@ -434,8 +437,7 @@ impl Rpin {
         } else {
             vec![]
         };
-        let mut boxes = Vec::with_capacity(num_rollouts);
-        let mut masks = Vec::new();
+        let mut states = Vec::with_capacity(num_rollouts);
         for step in 0..num_rollouts {
             let c: Vec<Tensor<2>> = slots
                 .iter()
@@ -455,21 +457,28 @@ impl Rpin {
                         .push(("step0_state".into(), s.clone().reshape([b * o, d, p, p])));
                 }
             }
-            let flat = s.clone().reshape([b, o, f]);
-            boxes.push(self.bbox_decoder.forward(flat.clone()));
-            if let Some((m1, m2)) = &self.mask_decoder {
-                masks.push(sigmoid(m2.forward(relu(m1.forward(flat)))));
-            }
+            states.push(s.clone());
             if cfg.has_classifier() {
                 buffer.push(s.clone());
             }
             slots.remove(0);
             slots.push(s);
         }
-        let boxes = Tensor::stack::<4>(boxes, 1); // [B, T, O, 4]
-        let masks = (!masks.is_empty()).then(|| {
+        // The decoders read each step's state and feed nothing back, so they run once on all
+        // steps: one matmul of T*B*O rows instead of T thin ones.
+        let t = num_rollouts;
+        let all = Tensor::cat(states, 0).reshape([t * b, o, f]); // step-major
+        let boxes = self
+            .bbox_decoder
+            .forward(all.clone())
+            .reshape([t, b, o, 4])
+            .swap_dims(0, 1); // [B, T, O, 4]
+        let masks = self.mask_decoder.as_ref().map(|(m1, m2)| {
             let m = cfg.mask_size;
-            Tensor::stack::<4>(masks, 1).reshape([b, num_rollouts, o, m, m])
+            sigmoid(m2.forward(relu(m1.forward(all))))
+                .reshape([t, b, o, m * m])
+                .swap_dims(0, 1)
+                .reshape([b, t, o, m, m])
         });
         let score = match (&self.seq_feature, &self.seq_score) {
             (Some((f1, f2)), Some(sc)) => {
