@@ -241,6 +241,12 @@ fn forward_rejects_bad_inputs_with_errors() {
         .err()
         .expect("wrong history length must fail");
     assert!(e.contains("history frames"), "{e}");
+    let b = rpin::bench::dummy_batch(&cfg, 1, &d);
+    let e = m
+        .forward(&b, 0, false, None)
+        .err()
+        .expect("a zero-step rollout must fail");
+    assert!(e.contains("at least one step"), "{e}");
 }
 
 /// Large batches run the SimB interaction networks as unrolled matrices, small ones as convs:

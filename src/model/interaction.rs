@@ -309,7 +309,7 @@ mod tests {
     fn reference(net: &InterNet, x: Tensor<4>, b: usize, valid: &[f32]) -> Tensor<4> {
         let [bo, _, _, _] = x.dims();
         let o = bo / b;
-        let obj = |k: usize| x.clone().slice([k..k + 1]);
+        let obj = |k: usize| x.clone().narrow(0, k, 1);
         let mut out = Vec::new();
         for bi in 0..b {
             for i in 0..o {
