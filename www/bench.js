@@ -32,6 +32,7 @@ async function main() {
   const gpuN = Number(params.get("gpu_n")) || 0; // 0: as many as on the CPU
   const backends = ["cpu"];
   const first = {}; // backend -> its prediction for the first measured table (seed 1000)
+  const firstPhyre = {}; // backend -> its boxes for the first measured PHYRE task
   let gpuEngine = null;
   if (params.get("backend") !== "cpu") {
     try {
@@ -71,6 +72,7 @@ async function main() {
         const p = await eng.call("benchPhyre", { backend: b, n: phyreRuns, warm: gpu ? 1 : 2 });
         out.backends[b].phyre_ms = p.median_ms;
         out.backends[b].phyre = { n: p.n, min_ms: p.min_ms, max_ms: p.max_ms };
+        firstPhyre[b] = p.first;
         row(b, "PHYRE", p);
       } catch (e) {
         out.errors[`phyre_${b}`] = e.message;
@@ -79,6 +81,10 @@ async function main() {
   }
   if (first.cpu && first.webgpu) {
     out.webgpu_vs_cpu_max_px = Math.max(...first.cpu.map((v, i) => Math.abs(v - first.webgpu[i])));
+  }
+  if (firstPhyre.cpu && firstPhyre.webgpu) {
+    const [c, g] = [firstPhyre.cpu, firstPhyre.webgpu];
+    out.webgpu_vs_cpu_phyre_max = c.length === g.length ? Math.max(...c.map((v, i) => Math.abs(v - g[i]))) : Infinity;
   }
   const best = Object.entries(out.backends).sort((a, b) => a[1].simb_ms - b[1].simb_ms)[0];
   out.backend = best[0];

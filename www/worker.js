@@ -247,8 +247,10 @@ async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
   if (!m) throw new Error(`no PHYRE model on ${backend}`);
   const ids = JSON.parse(wasm.phyreTasks()).templates.map((t) => t.tasks[0]);
   const times = [];
+  let first = null;
   for (let i = 0; i < warm + n; i++) {
-    const id = ids[i % ids.length];
+    // As in `bench`: measured runs take the same tasks whatever the warm-up.
+    const id = ids[(i < warm ? ids.length - 1 - i : i - warm) % ids.length];
     let a = null;
     for (let k = 0; k < 50 && !a; k++) {
       const c = [((k * 37) % 50) / 50 + 0.01, 0.9 - ((k * 13) % 40) / 100, 0.3];
@@ -256,10 +258,11 @@ async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
     }
     if (!a) continue;
     const t0 = performance.now();
-    await m.predictPhyre(id, a[0], a[1], a[2], 10);
+    const p = await m.predictPhyre(id, a[0], a[1], a[2], 10);
     if (i >= warm) times.push(performance.now() - t0);
+    if (i >= warm && !first) first = Array.from(p.boxes);
   }
-  return { backend, n: times.length, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times) };
+  return { backend, n: times.length, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), first };
 }
 
 // Solve with the model: candidates, one scored batch, one real attempt (the page loops, so it

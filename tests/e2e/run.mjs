@@ -357,8 +357,8 @@ async function run(name, flags, { expectBackend, benchN }) {
     for (const [b, v] of Object.entries(bench.backends)) log(`bench ${b}: SimB median ${v.simb_ms.toFixed(1)} ms${v.phyre_ms ? `, PHYRE ${v.phyre_ms.toFixed(1)} ms` : ""}`);
     if (gpuBench) {
       const g = bench.backends.webgpu;
-      check(g && g.simb_ms > 0 && (!phyreOn || g.phyre_ms > 0) && bench.webgpu_vs_cpu_max_px < 1e-2,
-        `bench on WebGPU: SimB ${g ? g.simb_ms.toFixed(0) : "-"} ms, PHYRE ${g && g.phyre_ms ? g.phyre_ms.toFixed(0) : "-"} ms, max diff to CPU ${bench.webgpu_vs_cpu_max_px} px ${JSON.stringify(bench.errors)}`);
+      check(g && g.simb_ms > 0 && (!phyreOn || (g.phyre_ms > 0 && bench.webgpu_vs_cpu_phyre_max < 1e-2)) && bench.webgpu_vs_cpu_max_px < 1e-2,
+        `bench on WebGPU: SimB ${g ? g.simb_ms.toFixed(0) : "-"} ms, PHYRE ${g && g.phyre_ms ? g.phyre_ms.toFixed(0) : "-"} ms, max diff to CPU ${bench.webgpu_vs_cpu_max_px} px (SimB), ${bench.webgpu_vs_cpu_phyre_max} px (PHYRE boxes) ${JSON.stringify(bench.errors)}`);
     }
     await pb.screenshot({ path: join(out, `bench-${name}.png`), fullPage: true });
     check(benchErrors.length === 0, "bench: no console errors");
