@@ -108,6 +108,10 @@ enum Cmd {
         per_video: usize,
         #[arg(long, default_value_t = 50)]
         batch: usize,
+        /// SimB: T of the [0, T] and [T, 2T] columns (the paper's 20, whatever horizon the
+        /// weights were trained with).
+        #[arg(long, default_value_t = 20)]
+        horizon: usize,
     },
 }
 
@@ -349,9 +353,10 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             videos,
             per_video,
             batch,
+            horizon,
         } => {
-            if videos == 0 || per_video == 0 || batch == 0 {
-                return Err("--videos, --per-video and --batch must be positive".into());
+            if videos == 0 || per_video == 0 || batch == 0 || horizon == 0 {
+                return Err("--videos, --per-video, --batch and --horizon must be positive".into());
             }
             if config.starts_with("phyre") {
                 print!(
@@ -362,7 +367,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             }
             print!(
                 "{}",
-                eval_simb(&config, &weights, videos, per_video, batch, &device)?
+                eval_simb(&config, &weights, videos, per_video, batch, horizon, &device)?
             );
         }
         Cmd::Model(ModelCmd::Export { checkpoint, out }) => {
@@ -546,6 +551,7 @@ fn eval_simb(
     videos: usize,
     per_video: usize,
     batch: usize,
+    t: usize,
     device: &Device,
 ) -> Result<String, String> {
     use rpin::data::simb::{SimbSet, TEST5_SEED, TEST_SEED};
@@ -557,7 +563,6 @@ fn eval_simb(
     }
     let model = load_weights(weights, &preset(config)?, device)?;
     let k = model.cfg.input_size;
-    let t = model.cfg.pred_size_train;
     let mut out = String::new();
     for (balls, seed) in [(3usize, TEST_SEED), (5, TEST5_SEED)] {
         let set = SimbSet::generate(&SimbConfig::with_balls(balls), videos, seed)
