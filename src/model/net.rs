@@ -432,7 +432,8 @@ impl Rpin {
                     .reshape([b * o, f])
             })
             .collect();
-        let mut buffer: Vec<Tensor<2>> = if cfg.has_classifier() {
+        // The classifier reads states by index over the history frames, then the rollout.
+        let history: Vec<Tensor<2>> = if cfg.has_classifier() {
             slots.clone()
         } else {
             vec![]
@@ -458,16 +459,13 @@ impl Rpin {
                 }
             }
             states.push(s.clone());
-            if cfg.has_classifier() {
-                buffer.push(s.clone());
-            }
             slots.remove(0);
             slots.push(s);
         }
         // The decoders read each step's state and feed nothing back, so they run once on all
         // steps: one matmul of T*B*O rows instead of T thin ones.
         let t = num_rollouts;
-        let all = Tensor::cat(states, 0).reshape([t * b, o, f]); // step-major
+        let all = Tensor::cat(states.clone(), 0).reshape([t * b, o, f]); // step-major
         let boxes = self
             .bbox_decoder
             .forward(all.clone())
@@ -486,7 +484,10 @@ impl Rpin {
                 let k = picked.len();
                 let states: Vec<Tensor<3>> = picked
                     .iter()
-                    .map(|&i| buffer[i].clone().reshape([b, o, f]))
+                    .map(|&i| {
+                        let s = history.get(i).unwrap_or_else(|| &states[i - history.len()]);
+                        s.clone().reshape([b, o, f])
+                    })
                     .collect();
                 let x = Tensor::cat(states, 0); // [K*B, O, F]
                 let feat = relu(f2.forward(relu(f1.forward(x)))); // [K*B, O, D]
