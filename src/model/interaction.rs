@@ -135,15 +135,16 @@ impl Stack {
         Stack(units)
     }
 
-    pub fn flat(&self, p: usize, unroll: bool) -> Vec<FlatLayer> {
-        self.0.iter().map(|u| u.flat(p, unroll)).collect()
-    }
-
     fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
         for (i, u) in self.0.iter_mut().enumerate() {
             u.visit(&join(prefix, &(2 * i).to_string()), v);
         }
     }
+}
+
+/// Units as layers on flattened `p x p` states (see `Unit::flat`).
+fn flat(units: &[Unit], p: usize, unroll: bool) -> Vec<FlatLayer> {
+    units.iter().map(|u| u.flat(p, unroll)).collect()
 }
 
 pub struct InterNet {
@@ -200,7 +201,6 @@ impl InterNet {
             &self.self_dynamics.0,
             &self.aggregator.0,
         );
-        let rest = |units: &[Unit]| units.iter().map(|u| u.flat(p, unroll)).collect();
         PreparedNet {
             xside: fuse(
                 vec![
@@ -213,13 +213,13 @@ impl InterNet {
                 unroll,
             ),
             pair_bias: rel[0].flat_bias(p),
-            rel_rest: rest(&rel[1..]),
+            rel_rest: flat(&rel[1..], p, unroll),
             self_bias: selfd[0].flat_bias(p),
-            self_rest: rest(&selfd[1..]),
-            affector: self.affector.flat(p, unroll),
+            self_rest: flat(&selfd[1..], p, unroll),
+            affector: flat(&self.affector.0, p, unroll),
             agg_a: fuse(vec![agg[0].inputs(0..d, p)], p, unroll),
             agg_bias: agg[0].flat_bias(p),
-            agg_rest: rest(&agg[1..]),
+            agg_rest: flat(&agg[1..], p, unroll),
         }
     }
 

@@ -377,6 +377,11 @@ pub struct ConvRelu {
 }
 
 impl ConvRelu {
+    /// The stack as layers on flattened `p x p` states (see `Conv::flat`).
+    pub fn flat(&self, p: usize, unroll: bool) -> Vec<FlatLayer> {
+        self.layers.iter().map(|c| c.flat(p, unroll)).collect()
+    }
+
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
         for (i, l) in self.layers.iter_mut().enumerate() {
             l.visit(&join(prefix, &(2 * i).to_string()), v);

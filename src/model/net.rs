@@ -270,19 +270,9 @@ impl Rpin {
         let p = self.cfg.roi_pool_size;
         let prepared = Prepared {
             unroll,
-            roi2state: self
-                .roi2state
-                .layers
-                .iter()
-                .map(|c| c.flat(p, unroll))
-                .collect(),
+            roi2state: self.roi2state.flat(p, unroll),
             graph: self.graph.iter().map(|g| g.prepare(p, unroll)).collect(),
-            predictor: self
-                .predictor
-                .layers
-                .iter()
-                .map(|c| c.flat(p, unroll))
-                .collect(),
+            predictor: self.predictor.flat(p, unroll),
         };
         if !self.device().is_autodiff() {
             *self.prepared.borrow_mut() = Some(prepared.clone());
