@@ -115,13 +115,18 @@ pub struct TrainTimes {
 
 /// Training-step timings on SimB batches of `batch` samples.
 #[cfg(feature = "native")]
-pub fn train_times(cfg: &RpinConfig, batch: usize, steps: u64) -> Result<TrainTimes, String> {
+pub fn train_times(
+    cfg: &RpinConfig,
+    batch: usize,
+    steps: u64,
+    inner: &Device,
+) -> Result<TrainTimes, String> {
     use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
     use crate::data::to_device;
     use crate::model::loss::loss;
     use crate::sim::simb::SimbConfig;
     use crate::train::{optim, step_windows};
-    let device = Device::flex().autodiff();
+    let device = inner.clone().autodiff();
     let mut model = Rpin::new(cfg, 0, &device)?;
     let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);
     let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);

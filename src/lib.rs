@@ -12,6 +12,8 @@ pub mod sim;
 
 pub mod bench;
 #[cfg(feature = "native")]
+pub mod device;
+#[cfg(feature = "native")]
 pub mod parity;
 #[cfg(feature = "native")]
 pub mod train;

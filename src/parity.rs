@@ -313,3 +313,393 @@ fn targets_from_io(io: &Io, t: usize, device: &Device) -> Result<Targets, String
         seq_label,
     })
 }
+
+/// Collects every trainable tensor's gradient under its official name and layout.
+struct GradCollector<'a> {
+    grads: &'a burn::tensor::Gradients,
+    out: HashMap<String, Vec<f32>>,
+}
+
+impl crate::model::layers::Visitor for GradCollector<'_> {
+    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: crate::model::layers::Kind) {
+        if kind == crate::model::layers::Kind::Param {
+            if let Some(g) = t.grad(self.grads) {
+                self.out.insert(name.into(), host(g));
+            }
+        }
+    }
+    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
+        if let Some(g) = t.grad(self.grads) {
+            self.out.insert(name.into(), host(g));
+        }
+    }
+    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
+        // Stored `[in, out]`; the official layout is `[out, in]`.
+        if let Some(g) = t.grad(self.grads) {
+            self.out.insert(name.into(), host(g.transpose()));
+        }
+    }
+}
+
+/// The fixture's model on an autodiff device, and what the gradient and step checks share.
+struct TrainFixture {
+    cfg: RpinConfig,
+    model: Rpin,
+    batch: Batch,
+    targets: Targets,
+    device: Device,
+    io_dir: std::path::PathBuf,
+}
+
+impl TrainFixture {
+    fn load(dir: &Path, inner: &Device, max_iters: u64) -> Result<Self, String> {
+        let read = |f: &str| {
+            std::fs::read(dir.join(f)).map_err(|e| format!("{}: {e}", dir.join(f).display()))
+        };
+        let cfg_json: serde_json::Value = serde_json::from_slice(&read("config.json")?)
+            .map_err(|e| format!("config.json: {e}"))?;
+        let mut cfg = RpinConfig::from_fixture_json(&cfg_json)?;
+        cfg.solver.max_iters = max_iters;
+        let io = Io(read_io(&read("io.safetensors")?)?);
+        let device = inner.clone().autodiff();
+        let (tensors, _) =
+            read_file(&dir.join("weights.safetensors")).map_err(|e| e.to_string())?;
+        let mut model = Rpin::new(&cfg, 0, &device)?;
+        load_into(&mut model, tensors).map_err(|e| e.to_string())?;
+        let batch = batch_from_io(&io, &cfg, &device)?;
+        let mut targets = targets_from_io(&io, cfg.pred_size_train, &device)?;
+        if cfg.has_mask() && targets.masks.is_none() {
+            return Err("io.safetensors lacks gt_masks".into());
+        }
+        if cfg.has_classifier() && targets.seq_label.is_none() {
+            return Err("io.safetensors lacks seq_label".into());
+        }
+        if !cfg.has_mask() {
+            targets.masks = None;
+        }
+        Ok(TrainFixture {
+            cfg,
+            model,
+            batch,
+            targets,
+            device,
+            io_dir: dir.to_path_buf(),
+        })
+    }
+
+    /// One train-mode forward and loss at `iteration`; returns the loss and its gradients.
+    fn backward(&self, iteration: u64) -> Result<(f32, burn::tensor::Gradients), String> {
+        let out = self
+            .model
+            .forward(&self.batch, self.cfg.pred_size_train, true, None)?;
+        let parts = loss(&self.cfg, &out, &self.targets, iteration, &self.device)?;
+        let l = host(parts.total.clone().detach())[0];
+        Ok((l, parts.total.backward()))
+    }
+
+    fn read_json(&self, f: &str) -> Result<serde_json::Value, String> {
+        let p = self.io_dir.join(f);
+        let b = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+        serde_json::from_slice(&b).map_err(|e| format!("{}: {e}", p.display()))
+    }
+}
+
+fn read_fixture(
+    dir: &Path,
+    f: &str,
+) -> Result<(serde_json::Value, HashMap<String, IoTensor>), String> {
+    let jp = dir.join(format!("{f}.json"));
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&jp).map_err(|e| format!("{}: {e}", jp.display()))?)
+            .map_err(|e| format!("{}: {e}", jp.display()))?;
+    let sp = dir.join(format!("{f}.safetensors"));
+    let tensors = read_io(&std::fs::read(&sp).map_err(|e| format!("{}: {e}", sp.display()))?)?;
+    Ok((json, tensors))
+}
+
+/// `d <= tol`, false for NaN.
+fn within(d: f32, tol: f32) -> bool {
+    d <= tol
+}
+
+fn max_abs(v: &[f32]) -> f32 {
+    v.iter().fold(0f32, |m, x| m.max(x.abs()))
+}
+
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    if a.len() != b.len() {
+        return f32::INFINITY;
+    }
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| {
+            if x.is_nan() || y.is_nan() {
+                f32::INFINITY
+            } else {
+                (x - y).abs()
+            }
+        })
+        .fold(0f32, f32::max)
+}
+
+/// Running statistics under their official names.
+fn bn_buffers(model: &mut Rpin) -> HashMap<String, Vec<f32>> {
+    crate::model::weights::export(model)
+        .into_iter()
+        .filter(|(n, _)| n.ends_with("running_mean") || n.ends_with("running_var"))
+        .map(|(n, t)| (n, t.data))
+        .collect()
+}
+
+/// Compares BatchNorm running statistics with the fixture's `bn_after.*` tensors.
+fn compare_bn(
+    model: &mut Rpin,
+    fixture: &HashMap<String, IoTensor>,
+    tol: f32,
+    report: &mut Report,
+) -> Result<(), String> {
+    let ours = bn_buffers(model);
+    let (mut worst, mut worst_name, mut n) = (0f32, String::new(), 0);
+    for (name, t) in fixture {
+        let Some(buf) = name.strip_prefix("bn_after.") else {
+            continue;
+        };
+        let IoTensor::F32(_, theirs) = t else {
+            continue;
+        };
+        let mine = ours
+            .get(buf)
+            .ok_or_else(|| format!("the port has no BatchNorm buffer {buf}"))?;
+        let d = max_diff(mine, theirs);
+        n += 1;
+        if d > worst || d.is_nan() {
+            worst = d;
+            worst_name = buf.to_string();
+        }
+    }
+    if n == 0 {
+        return Err("the fixture holds no bn_after.* tensors".into());
+    }
+    report.lines.push(format!(
+        "batchnorm running stats: {n} buffers, worst {worst_name} max_abs_diff {worst:.3e} (tolerance {tol:.0e})"
+    ));
+    report.max_diff = report.max_diff.max(worst);
+    if !within(worst, tol) {
+        report.failed = true;
+    }
+    Ok(())
+}
+
+/// `rpin parity DIR --grads`: one official training step's gradients and BatchNorm statistics
+/// (`grads.safetensors`), within the fixture README's per-tensor tolerance
+/// `1e-3 * max|g(tensor)| + 1e-5 * max|g(all)|`.
+pub fn run_grads(dir: &Path, inner: &Device) -> Result<Report, String> {
+    let (json, fixture) = read_fixture(dir, "grads")?;
+    let iteration = json["iteration"]
+        .as_u64()
+        .ok_or("grads.json lacks iteration")?;
+    let max_iters = json["max_iters"]
+        .as_u64()
+        .ok_or("grads.json lacks max_iters")?;
+    let mut fx = TrainFixture::load(dir, inner, max_iters)?;
+    let (l, grads) = fx.backward(iteration)?;
+    let mut report = Report {
+        lines: Vec::new(),
+        max_diff: 0.0,
+        failed: false,
+        tolerance: 0.0,
+    };
+    let official_loss = json["loss"].as_f64().ok_or("grads.json lacks loss")?;
+    report.tolerance = 1e-4;
+    report.compare_scalar("loss", l, official_loss);
+    let mut c = GradCollector {
+        grads: &grads,
+        out: HashMap::new(),
+    };
+    fx.model.visit(&mut c);
+    let theirs: Vec<(&str, &[f32])> = fixture
+        .iter()
+        .filter_map(|(n, t)| match (n.strip_prefix("grad."), t) {
+            (Some(p), IoTensor::F32(_, d)) => Some((p, d.as_slice())),
+            _ => None,
+        })
+        .collect();
+    if theirs.is_empty() {
+        return Err("grads.safetensors holds no grad.* tensors".into());
+    }
+    let global = json["norms"]
+        .as_object()
+        .map(|m| {
+            m.values()
+                .filter_map(|v| v["absmax"].as_f64())
+                .fold(0f64, f64::max) as f32
+        })
+        .unwrap_or(0.0)
+        .max(theirs.iter().map(|(_, d)| max_abs(d)).fold(0f32, f32::max));
+    let (mut worst_ratio, mut worst) = (0f32, String::new());
+    let mut sorted = theirs.clone();
+    sorted.sort_by(|a, b| a.0.cmp(b.0));
+    for (name, g) in &sorted {
+        let mine = c
+            .out
+            .get(*name)
+            .ok_or_else(|| format!("the port computed no gradient for {name}"))?;
+        let d = max_diff(mine, g);
+        let tol = 1e-3 * max_abs(g) + 1e-5 * global;
+        let ratio = d / tol;
+        if ratio > worst_ratio || ratio.is_nan() {
+            worst_ratio = ratio;
+            worst = format!("{name} max_abs_diff {d:.3e} (tolerance {tol:.3e})");
+        }
+        if !within(d, tol) {
+            report.failed = true;
+            report.lines.push(format!(
+                "{name:<40} max_abs_diff {d:.3e} > tolerance {tol:.3e}"
+            ));
+        }
+    }
+    // Tensors kept only as norms: their L2 norm within the same relative tolerance.
+    let mut normed = 0;
+    if let Some(norms) = json["norms"].as_object() {
+        for (name, n) in norms {
+            if theirs.iter().any(|(t, _)| t == name) {
+                continue;
+            }
+            let (Some(l2), Some(absmax)) = (n["l2"].as_f64(), n["absmax"].as_f64()) else {
+                continue;
+            };
+            let Some(mine) = c.out.get(name) else {
+                report.failed = true;
+                report
+                    .lines
+                    .push(format!("the port computed no gradient for {name}"));
+                continue;
+            };
+            normed += 1;
+            let ours = mine.iter().map(|x| (*x as f64).powi(2)).sum::<f64>().sqrt();
+            let tol = 1e-3 * l2 + 1e-5 * global as f64 * (mine.len() as f64).sqrt();
+            if !within((ours - l2).abs() as f32, tol as f32)
+                || !(max_abs(mine) as f64 - absmax).is_finite()
+            {
+                report.failed = true;
+                report.lines.push(format!(
+                    "{name:<40} gradient norm {ours:.6e} vs official {l2:.6e}"
+                ));
+            }
+        }
+    }
+    report.lines.push(format!(
+        "gradients: {} tensors in full, {normed} by norm; worst {worst} (ratio {worst_ratio:.3})",
+        sorted.len()
+    ));
+    report.max_diff = report.max_diff.max(worst_ratio);
+    compare_bn(&mut fx.model, &fixture, 2e-3, &mut report)?;
+    Ok(report)
+}
+
+/// `rpin parity DIR --steps`: three official training steps (warmup learning rate, Adam with L2
+/// weight decay) on the fixture batch, within the README's tolerances: each step's loss within
+/// relative 1e-4, parameters within 2e-3 (tensors whose gradient is analytically zero are
+/// moved by rounding noise alone and are not compared), BatchNorm statistics within 2e-3.
+pub fn run_steps(dir: &Path, inner: &Device) -> Result<Report, String> {
+    use crate::train::optim::{learning_rate, Adam};
+    let (json, fixture) = read_fixture(dir, "steps")?;
+    let max_iters = json["max_iters"]
+        .as_u64()
+        .ok_or("steps.json lacks max_iters")?;
+    let base_lr = json["base_lr"].as_f64().ok_or("steps.json lacks base_lr")?;
+    let warmup = json["warmup_iters"]
+        .as_u64()
+        .ok_or("steps.json lacks warmup_iters")?;
+    let wd = json["weight_decay"]
+        .as_f64()
+        .ok_or("steps.json lacks weight_decay")?;
+    let batch = json["batch"].as_u64().ok_or("steps.json lacks batch")?;
+    let mut iteration = json["start_iteration"]
+        .as_u64()
+        .ok_or("steps.json lacks start_iteration")?;
+    let steps = json["steps"]
+        .as_array()
+        .ok_or("steps.json lacks steps")?
+        .clone();
+    let mut fx = TrainFixture::load(dir, inner, max_iters)?;
+    // Tensors with an analytically zero gradient (conv biases feeding a BatchNorm).
+    let zero_grad: Vec<String> = fx
+        .read_json("grads.json")?
+        .get("norms")
+        .and_then(|n| n.as_object().cloned())
+        .map(|m| {
+            m.into_iter()
+                .filter(|(_, v)| v["absmax"].as_f64().is_some_and(|a| a < 1e-6))
+                .map(|(k, _)| k)
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut report = Report {
+        lines: Vec::new(),
+        max_diff: 0.0,
+        failed: false,
+        tolerance: 1e-4,
+    };
+    let mut adam = Adam::new(wd as f32);
+    for (i, s) in steps.iter().enumerate() {
+        let lr = learning_rate(base_lr, warmup, max_iters, iteration);
+        let official_lr = s["lr"].as_f64().unwrap_or(f64::NAN);
+        if !within(
+            (lr - official_lr).abs() as f32,
+            (1e-9 * official_lr.abs().max(1.0)) as f32,
+        ) {
+            report.failed = true;
+            report
+                .lines
+                .push(format!("step {i}: lr {lr:e} vs official {official_lr:e}"));
+        }
+        let (l, grads) = fx.backward(iteration)?;
+        report.compare_scalar(
+            &format!("step {i} loss"),
+            l,
+            s["loss"].as_f64().unwrap_or(f64::NAN),
+        );
+        adam.step(&mut fx.model, &grads, lr as f32);
+        iteration += batch;
+    }
+    let ours: HashMap<String, Vec<f32>> = crate::model::weights::export(&mut fx.model)
+        .into_iter()
+        .map(|(n, t)| (n, t.data))
+        .collect();
+    let (mut worst, mut worst_name, mut n, mut skipped) = (0f32, String::new(), 0, 0);
+    for (name, t) in &fixture {
+        let Some(p) = name.strip_prefix("param.") else {
+            continue;
+        };
+        let IoTensor::F32(_, theirs) = t else {
+            continue;
+        };
+        if zero_grad.iter().any(|z| z == p) {
+            skipped += 1;
+            continue;
+        }
+        let mine = ours
+            .get(p)
+            .ok_or_else(|| format!("the port has no parameter {p}"))?;
+        let d = max_diff(mine, theirs);
+        n += 1;
+        if d > worst || d.is_nan() {
+            worst = d;
+            worst_name = p.to_string();
+        }
+    }
+    if n == 0 {
+        return Err("steps.safetensors holds no param.* tensors".into());
+    }
+    report.lines.push(format!(
+        "parameters after {} steps: {n} compared ({skipped} with zero gradient skipped), worst {worst_name} max_abs_diff {worst:.3e} (tolerance 2e-3)",
+        steps.len()
+    ));
+    if !within(worst, 2e-3) {
+        report.failed = true;
+    }
+    report.max_diff = report.max_diff.max(worst);
+    compare_bn(&mut fx.model, &fixture, 2e-3, &mut report)?;
+    Ok(report)
+}

@@ -22,6 +22,8 @@ fn shared(name: &str) -> Option<PathBuf> {
         .join(name);
     if p.join("config.json").exists() {
         Some(p)
+    } else if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("{} is missing: CI must run every fixture", p.display());
     } else {
         eprintln!(
             "NOTE: {} is not present; skipping that fixture",
@@ -48,6 +50,25 @@ fn parity(dir: &Path) {
 #[test]
 fn simb_parity_fixture_matches_official_outputs() {
     parity(&fixture());
+}
+
+/// One official training step's gradients on the CPU backend (SimB). The PHYRE folders' gradients
+/// and the three-step fixtures are checked by `rpin parity DIR --grads|--steps` on the other
+/// backends (README: Devices); on burn-flex they are outside the fixture's tolerance.
+#[test]
+fn official_simb_gradients_match() {
+    let Some(d) = shared("simb_seed0") else {
+        return;
+    };
+    let r = rpin::parity::run_grads(&d, &Device::flex()).expect("parity run");
+    for l in &r.lines {
+        eprintln!("{l}");
+    }
+    assert!(!r.failed, "SimB gradients out of tolerance");
+    assert!(r
+        .lines
+        .iter()
+        .any(|l| l.starts_with("gradients: 224 tensors")));
 }
 
 #[test]

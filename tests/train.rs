@@ -152,3 +152,173 @@ fn init_weights_start_the_run_and_the_wrong_architecture_is_refused() {
     assert!(!ok && err.contains("holds a 'simb-small' model"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_device_that_is_not_there_is_exit_2_before_any_file() {
+    let dir = std::env::temp_dir().join(format!("rpin-train-dev-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.to_str().unwrap();
+    let mut probes = vec![
+        ("gpu", "unknown device"),
+        ("wgpu:x", "index must be a number"),
+    ];
+    if !cfg!(feature = "wgpu") {
+        probes.push(("wgpu", "no wgpu backend"));
+    }
+    probes.push((
+        "wgpu:7",
+        if cfg!(feature = "wgpu") {
+            "wgpu"
+        } else {
+            "no wgpu backend"
+        },
+    ));
+    for (dev, msg) in probes {
+        let o = Command::new(env!("CARGO_BIN_EXE_train"))
+            .args([
+                "--config",
+                "simb-small",
+                "--steps",
+                "1",
+                "--out",
+                out,
+                "--device",
+                dev,
+            ])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "--device {dev}: {err}");
+        assert!(err.contains(msg), "--device {dev}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "--device {dev}: {err}");
+        assert!(!dir.exists(), "--device {dev} wrote {out}");
+        let o = Command::new(env!("CARGO_BIN_EXE_rpin"))
+            .args(["bench", "train", "--config", "simb-small", "--device", dev])
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "rpin --device {dev}");
+    }
+}
+
+/// `--stop-after` stops a run like Ctrl-C, and `--resume` continues it to the same losses as
+/// an uninterrupted run.
+#[test]
+fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
+    let dir = std::env::temp_dir().join(format!("rpin-train-stop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let base = [
+        "--config",
+        "simb-small",
+        "--steps",
+        "4",
+        "--batch",
+        "2",
+        "--train-videos",
+        "4",
+        "--val-videos",
+        "1",
+        "--log-every",
+        "1",
+    ];
+    let out = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let (ok, err) = run_train(&[&base[..], &["--out", &out("full")]].concat());
+    assert!(ok, "{err}");
+    let o = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(base)
+        .args([
+            "--no-progress",
+            "--eval-every",
+            "0",
+            "--out",
+            &out("split"),
+            "--stop-after",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        checkpoint_step(&dir.join("split/checkpoint.safetensors")),
+        2
+    );
+    let (ok, err) = run_train(&[&base[..], &["--out", &out("split"), "--resume"]].concat());
+    assert!(ok, "{err}");
+    let losses = |run: &str| -> Vec<(u64, f64)> {
+        std::fs::read_to_string(dir.join(run).join("log.jsonl"))
+            .unwrap()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|r| r["kind"] == "train")
+            .map(|r| (r["step"].as_u64().unwrap(), r["loss"].as_f64().unwrap()))
+            .collect()
+    };
+    let (a, b) = (losses("full"), losses("split"));
+    assert_eq!(a.len(), 4);
+    assert_eq!(
+        a.iter().map(|x| x.0).collect::<Vec<_>>(),
+        b.iter().map(|x| x.0).collect::<Vec<_>>()
+    );
+    for ((s, x), (_, y)) in a.iter().zip(&b) {
+        assert!((x - y).abs() <= 1e-5 * x.abs(), "step {s}: {x} vs {y}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Two single-threaded CPU replicas (`--devices cpu:2`) follow one device at the same global
+/// batch. BatchNorm normalises each replica's half with its own statistics (as the official
+/// `DataParallel` does), so the trajectories differ by more than rounding: by up to 2e-4
+/// relative here, while the steps move the loss by over 1 %.
+#[test]
+fn two_cpu_replicas_follow_one_device() {
+    let dir = std::env::temp_dir().join(format!("rpin-train-dp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let base = [
+        "--config",
+        "simb-small",
+        "--steps",
+        "3",
+        "--batch",
+        "16",
+        "--train-videos",
+        "4",
+        "--val-videos",
+        "1",
+        "--log-every",
+        "1",
+        "--lr",
+        "1e-3",
+        "--warmup",
+        "0",
+    ];
+    let out = |n: &str| dir.join(n).to_str().unwrap().to_string();
+    let (ok, err) = run_train(&[&base[..], &["--out", &out("one")]].concat());
+    assert!(ok, "{err}");
+    let (ok, err) = run_train(&[&base[..], &["--out", &out("two"), "--devices", "cpu:2"]].concat());
+    assert!(ok, "{err}");
+    let losses = |run: &str| -> Vec<f64> {
+        std::fs::read_to_string(dir.join(run).join("log.jsonl"))
+            .unwrap()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|r| r["kind"] == "train")
+            .map(|r| r["loss"].as_f64().unwrap())
+            .collect()
+    };
+    let (a, b) = (losses("one"), losses("two"));
+    assert_eq!((a.len(), b.len()), (3, 3));
+    // The steps change the loss by far more than the tolerance, so a replica that never
+    // received the updated parameters would fail.
+    assert!((a[2] - a[0]).abs() > 1e-2 * a[0].abs(), "{a:?}");
+    for (s, (x, y)) in a.iter().zip(&b).enumerate() {
+        eprintln!("step {}: one device {x}, two replicas {y}", s + 1);
+        assert!(
+            (x - y).abs() <= 1e-3 * x.abs(),
+            "step {}: {x} vs {y}",
+            s + 1
+        );
+    }
+    let (ok, err) =
+        run_train(&[&base[..], &["--out", &out("bad"), "--devices", "cpu:17"]].concat());
+    assert!(!ok && err.contains("cannot be split"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

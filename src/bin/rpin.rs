@@ -8,6 +8,7 @@ use std::process::ExitCode;
 
 use burn::tensor::Device;
 use clap::{Args, Parser, Subcommand};
+use rpin::device::DeviceSpec;
 use rpin::model::{Rpin, RpinConfig};
 use rpin::render::render_simb_video_frame;
 use rpin::sim::simb::{bench_videos_per_sec, write_dataset_json, SimbConfig};
@@ -51,13 +52,19 @@ enum Cmd {
     /// Check the port against an official parity fixture folder.
     Parity {
         dir: PathBuf,
-        /// cpu (burn-flex) or wgpu (needs the `wgpu` feature; lavapipe gives a CPU Vulkan
-        /// adapter where no GPU is present).
+        /// cpu (burn-flex), wgpu[:N] (needs the `wgpu` feature; lavapipe gives a CPU Vulkan
+        /// adapter where no GPU is present) or tch.
         #[arg(long, default_value = "cpu")]
-        backend: String,
+        device: DeviceSpec,
         /// Tolerance (1e-4 on the CPU; GPU kernels sum in other orders).
         #[arg(long, default_value_t = 1e-4)]
         tolerance: f32,
+        /// Check one training step's gradients and BatchNorm statistics (grads.safetensors).
+        #[arg(long, conflicts_with = "steps")]
+        grads: bool,
+        /// Check three training steps with Adam and the schedule (steps.safetensors).
+        #[arg(long)]
+        steps: bool,
     },
     /// Plan with the model (SimB: Target State and Hitting; PHYRE: AUCCESS of the classifier's
     /// ranking).
@@ -83,6 +90,9 @@ enum Cmd {
         attempts: usize,
         #[arg(long, default_value_t = 50)]
         batch: usize,
+        /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
+        #[arg(long, default_value = "cpu")]
+        device: DeviceSpec,
     },
     /// The paper's prediction tables for trained weights.
     Eval {
@@ -112,6 +122,9 @@ enum Cmd {
         /// weights were trained with).
         #[arg(long, default_value_t = 20)]
         horizon: usize,
+        /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
+        #[arg(long, default_value = "cpu")]
+        device: DeviceSpec,
     },
 }
 
@@ -190,6 +203,9 @@ enum BenchCmd {
     Model {
         #[arg(long, default_value_t = 10)]
         reps: usize,
+        /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
+        #[arg(long, default_value = "cpu")]
+        device: DeviceSpec,
     },
     /// Training samples per second, with the time per phase.
     Train {
@@ -199,6 +215,9 @@ enum BenchCmd {
         batch: usize,
         #[arg(long, default_value_t = 5)]
         steps: u64,
+        /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
+        #[arg(long, default_value = "cpu")]
+        device: DeviceSpec,
     },
 }
 
@@ -228,7 +247,6 @@ fn preset(name: &str) -> Result<RpinConfig, String> {
 }
 
 fn run(cli: Cli) -> Result<ExitCode, String> {
-    let device = Device::flex();
     match cli.cmd {
         Cmd::Sim(SimCmd::Simb {
             videos,
@@ -309,7 +327,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                     .map_err(|e| e.to_string())?;
             println!("{r}");
         }
-        Cmd::Bench(BenchCmd::Model { reps }) => {
+        Cmd::Bench(BenchCmd::Model { reps, device }) => {
+            let device = rpin::device::open(device)?;
             for (name, steps) in [("simb", 20), ("phyre", 10)] {
                 let t = rpin::bench::model_times(&preset(name)?, steps, reps.max(1), &device)?;
                 println!(
@@ -322,11 +341,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             config,
             batch,
             steps,
+            device,
         }) => {
             if batch == 0 || steps == 0 {
                 return Err("--batch and --steps must be positive".into());
             }
-            let t = rpin::bench::train_times(&preset(&config)?, batch, steps)?;
+            let device = rpin::device::open(device)?;
+            let t = rpin::bench::train_times(&preset(&config)?, batch, steps, &device)?;
             println!(
                 "per step (median): data {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, adam {:.1} ms",
                 t.data_ms, t.forward_ms, t.backward_ms, t.optim_ms
@@ -338,7 +359,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
         Cmd::Model(ModelCmd::Info { config }) => {
             let cfg = preset(&config)?;
-            let mut m = Rpin::new(&cfg, 0, &device)?;
+            let mut m = Rpin::new(&cfg, 0, &Device::flex())?;
             let (p, b) = rpin::model::weights::param_count(&mut m);
             println!("config {}", cfg.name);
             println!("parameters {p}");
@@ -354,7 +375,9 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             per_video,
             batch,
             horizon,
+            device,
         } => {
+            let device = rpin::device::open(device)?;
             if videos == 0 || per_video == 0 || batch == 0 || horizon == 0 {
                 return Err("--videos, --per-video, --batch and --horizon must be positive".into());
             }
@@ -383,7 +406,9 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             candidates,
             attempts,
             batch,
+            device,
         } => {
+            let device = rpin::device::open(device)?;
             if tasks == 0 {
                 return Err("--tasks must be positive".into());
             }
@@ -410,32 +435,38 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
         Cmd::Parity {
             dir,
-            backend,
+            device,
             tolerance,
+            grads,
+            steps,
         } => {
-            let device = backend_device(&backend)?;
-            let r = rpin::parity::run_with_tolerance(&dir, &device, tolerance)?;
+            if !(tolerance.is_finite() && tolerance > 0.0) {
+                return Err(format!(
+                    "--tolerance must be a positive number, got {tolerance}"
+                ));
+            }
+            let device = rpin::device::open(device)?;
+            let r = if grads {
+                rpin::parity::run_grads(&dir, &device)?
+            } else if steps {
+                rpin::parity::run_steps(&dir, &device)?
+            } else {
+                rpin::parity::run_with_tolerance(&dir, &device, tolerance)?
+            };
             for l in &r.lines {
                 println!("{l}");
             }
-            println!("max_abs_diff {:.3e}", r.max_diff);
+            match (grads || steps, r.failed) {
+                (false, _) => println!("max_abs_diff {:.3e}", r.max_diff),
+                (true, false) => println!("within tolerance"),
+                (true, true) => println!("OUT OF TOLERANCE"),
+            }
             if r.failed {
                 return Ok(ExitCode::from(1));
             }
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-fn backend_device(name: &str) -> Result<Device, String> {
-    match name {
-        "cpu" | "flex" => Ok(Device::flex()),
-        #[cfg(feature = "wgpu")]
-        "wgpu" => Ok(Device::wgpu(Default::default())),
-        #[cfg(not(feature = "wgpu"))]
-        "wgpu" => Err("this build has no wgpu backend: rebuild with --features wgpu".into()),
-        other => Err(format!("unknown backend '{other}' (cpu or wgpu)")),
-    }
 }
 
 fn load_weights(path: &Path, expect: &RpinConfig, device: &Device) -> Result<Rpin, String> {

@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use clap::Parser;
+use rpin::device::{DeviceList, DeviceSpec};
 use rpin::model::RpinConfig;
 use rpin::train::{RunSettings, Trainer};
 
@@ -81,6 +82,19 @@ struct Args {
     threads: Option<usize>,
     #[arg(long)]
     no_progress: bool,
+    /// Stop after this step, saving a checkpoint as Ctrl-C does (the schedule is unchanged).
+    #[arg(long)]
+    stop_after: Option<u64>,
+    /// Stop after this many minutes of training, saving a checkpoint as Ctrl-C does.
+    #[arg(long)]
+    minutes: Option<f64>,
+    /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
+    #[arg(long, default_value = "cpu", conflicts_with = "devices")]
+    device: DeviceSpec,
+    /// Data parallel over several devices: cpu:K or tch:K (K replicas, one thread each), or a
+    /// list such as wgpu:0,wgpu:1. The batch is split between them.
+    #[arg(long)]
+    devices: Option<DeviceList>,
 }
 
 fn main() -> ExitCode {
@@ -159,6 +173,32 @@ fn main() -> ExitCode {
         },
         init: a.init.clone(),
     };
+    if let Some(m) = a.minutes {
+        if !(m.is_finite() && m > 0.0) {
+            eprintln!("train: error: --minutes must be a positive number");
+            return ExitCode::from(2);
+        }
+    }
+    // A device that is not there is bad input: refused before any data or file is made.
+    let devices = a.devices.clone().map_or_else(|| vec![a.device], |d| d.0);
+    for d in &devices {
+        if let Err(e) = rpin::device::open(*d) {
+            eprintln!("train: error: {e}");
+            return ExitCode::from(2);
+        }
+    }
+    if batch < devices.len() {
+        eprintln!(
+            "train: error: a batch of {batch} cannot be split over {} devices",
+            devices.len()
+        );
+        return ExitCode::from(2);
+    }
+    // LibTorch replicas compute on their own threads; one intra-op thread each (read by
+    // LibTorch when it starts).
+    if devices.len() > 1 && devices[0].backend == rpin::device::Backend::Tch {
+        std::env::set_var("OMP_NUM_THREADS", "1");
+    }
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -174,6 +214,9 @@ fn main() -> ExitCode {
         log_every: a.log_every.max(1),
         eval_every: a.eval_every,
         progress: !a.no_progress,
+        devices,
+        stop_after: a.stop_after,
+        max_secs: a.minutes.map(|m| m * 60.0),
     };
     match trainer.run(a.resume, stop.clone()) {
         Ok(step) => {

@@ -33,6 +33,36 @@ pub struct HostBatch {
     pub labels: Vec<f32>,
 }
 
+impl HostBatch {
+    /// The batch cut into `parts` consecutive runs of samples, their sizes differing by at most
+    /// one (data-parallel training gives one to each device).
+    pub fn split(&self, parts: usize) -> Vec<HostBatch> {
+        let parts = parts.clamp(1, self.batch.max(1));
+        let per = |v: &[f32]| v.len() / self.batch.max(1);
+        let mut out = Vec::with_capacity(parts);
+        let mut start = 0;
+        for i in 0..parts {
+            let n = self.batch / parts + usize::from(i < self.batch % parts);
+            let cut = |v: &[f32]| {
+                let w = per(v);
+                v[start * w..(start + n) * w].to_vec()
+            };
+            out.push(HostBatch {
+                batch: n,
+                images: cut(&self.images),
+                boxes: cut(&self.boxes),
+                targets: cut(&self.targets),
+                valid: cut(&self.valid),
+                masks: cut(&self.masks),
+                labels: cut(&self.labels),
+                ..*self
+            });
+            start += n;
+        }
+        out
+    }
+}
+
 /// Host batch to model batch and targets on `device`.
 pub fn to_device(b: &HostBatch, device: &Device) -> (Batch, Targets) {
     let images: Tensor<5> = Tensor::from_data(

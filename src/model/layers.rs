@@ -106,6 +106,20 @@ impl Conv {
     }
 
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let [cout, cin, k, _] = self.weight.dims();
+        if k == 1 && self.stride == 1 && self.padding == 0 {
+            // A 1x1 conv is a matmul over channels. The backends' generic conv weight
+            // gradient (a conv with the whole map as kernel) ran 2.5x (flex) to 4.8x (tch)
+            // slower than this form's forward and backward together.
+            let [n, _, h, w] = x.dims();
+            let y = self
+                .weight
+                .clone()
+                .reshape([1, cout, cin])
+                .matmul(x.reshape([n, cin, h * w]))
+                + self.bias.clone().reshape([1, cout, 1]);
+            return y.reshape([n, cout, h, w]);
+        }
         conv2d(
             x,
             self.weight.clone(),

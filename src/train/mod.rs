@@ -2,6 +2,7 @@
 
 pub mod checkpoint;
 pub mod optim;
+pub mod parallel;
 pub mod plot;
 
 use std::collections::BTreeMap;
@@ -19,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::phyre::{fill_batch as phyre_batch, GenSettings, PhyreSample, PhyreSet};
 use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
 use crate::data::{to_device, HostBatch};
+use crate::device::DeviceSpec;
 use crate::model::loss::loss;
 use crate::model::{Rpin, RpinConfig};
 use crate::sim::simb::SimbConfig;
@@ -298,15 +300,48 @@ pub struct Trainer {
     pub log_every: u64,
     pub eval_every: u64,
     pub progress: bool,
+    /// Where the model trains: one device, or several for data parallelism (the first is the
+    /// main one). Checkpoints hold host data, so a run resumes on any devices.
+    pub devices: Vec<DeviceSpec>,
+    /// Stop after this step (saving), as an interrupt would.
+    pub stop_after: Option<u64>,
+    /// Stop after this many seconds of this session's training (saving).
+    pub max_secs: Option<f64>,
 }
 
 impl Trainer {
     pub fn run(&self, resume: bool, stop: Arc<AtomicBool>) -> Result<u64, String> {
         let s = &self.settings;
         let cfg = &s.model;
+        let main_spec = *self.devices.first().ok_or("no device given")?;
+        let inner = crate::device::open(main_spec)?;
+        let device = inner.clone().autodiff();
+        let names: Vec<String> = self
+            .devices
+            .iter()
+            .map(|d| crate::device::describe(*d, &inner))
+            .collect();
+        eprintln!("training on {}", names.join(", "));
+        // CPU replicas get one thread each: they share the cores instead of each spreading
+        // over all of them.
+        let single = self.devices.len() > 1 && main_spec.backend == crate::device::Backend::Cpu;
+        let mut replicas = Vec::new();
+        for spec in &self.devices[1..] {
+            let dev = crate::device::open(*spec)?.autodiff();
+            let m = Rpin::new(cfg, s.seed, &dev)?;
+            replicas.push(parallel::Replica::new(m, dev, single)?);
+        }
+        let main_pool = if single {
+            Some(
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .build()
+                    .map_err(|e| e.to_string())?,
+            )
+        } else {
+            None
+        };
         std::fs::create_dir_all(&self.out).map_err(|e| format!("{}: {e}", self.out.display()))?;
-        let device = Device::flex().autodiff();
-        let inner = Device::flex();
         let mut model = Rpin::new(cfg, s.seed, &device)?;
         let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);
         let ckpt_path = self.out.join("checkpoint.safetensors");
@@ -348,6 +383,14 @@ impl Trainer {
             crate::model::weights::load_into(&mut model, tensors)
                 .map_err(|e| format!("{}: {e}", init.display()))?;
             eprintln!("starting from the weights in {}", init.display());
+        }
+        parallel::broadcast(&mut model, &mut replicas);
+        if s.batch < self.devices.len() {
+            return Err(format!(
+                "a batch of {} cannot be split over {} devices",
+                s.batch,
+                self.devices.len()
+            ));
         }
         let data = Arc::new(Data::load(s, &self.out)?);
         let t = cfg.pred_size_train;
@@ -396,25 +439,47 @@ impl Trainer {
             checkpoint::save(&ckpt_path, model, adam, s, step, secs)
         };
         while step < s.steps {
-            if stop.load(Ordering::Relaxed) {
+            if stop.load(Ordering::Relaxed)
+                || self.stop_after.is_some_and(|n| step >= n)
+                || self
+                    .max_secs
+                    .is_some_and(|m| start.elapsed().as_secs_f64() >= m)
+            {
                 break;
             }
             let Ok((st, hb)) = rx.recv() else { break };
             let hb = hb?;
             debug_assert_eq!(st, step);
-            let (batch, targets) = to_device(&hb, &device);
             let iteration = step * s.batch as u64;
-            let out = model.forward(&batch, t, true, None)?;
-            let parts = loss(cfg, &out, &targets, iteration, &device)?;
-            let grads = parts.total.backward();
             let lr = optim::learning_rate(
                 cfg.solver.base_lr,
                 cfg.solver.warmup_iters,
                 s.max_iters(),
                 iteration,
             );
-            adam.step(&mut model, &grads, lr as f32);
-            let l = scalar(parts.total.clone().detach());
+            let (l, position) = if replicas.is_empty() {
+                let (batch, targets) = to_device(&hb, &device);
+                let out = model.forward(&batch, t, true, None)?;
+                let parts = loss(cfg, &out, &targets, iteration, &device)?;
+                let grads = parts.total.backward();
+                adam.step(&mut model, &grads, lr as f32);
+                (
+                    scalar(parts.total.clone().detach()),
+                    scalar(parts.position.detach()),
+                )
+            } else {
+                let split = hb.split(replicas.len() + 1);
+                let main = parallel::Main {
+                    model: &mut model,
+                    device: &device,
+                    pool: main_pool.as_ref(),
+                };
+                let (l, p, grads) =
+                    parallel::parallel_grads(main, &mut replicas, &split, iteration, t)?;
+                adam.step_named(&mut model, &grads, lr as f32);
+                parallel::broadcast(&mut model, &mut replicas);
+                (l, p)
+            };
             if !l.is_finite() {
                 return Err(format!(
                     "loss became {l} at step {step}; stopping (the last checkpoint is intact)"
@@ -433,7 +498,7 @@ impl Trainer {
             let secs = elapsed_before + start.elapsed().as_secs_f64();
             if step.is_multiple_of(self.log_every) || step == s.steps {
                 let rec = serde_json::json!({"kind": "train", "step": step, "samples": step * s.batch as u64,
-                    "loss": l, "position": scalar(parts.position.detach()), "lr": lr, "samples_per_s": sps, "secs": secs});
+                    "loss": l, "position": position, "lr": lr, "samples_per_s": sps, "secs": secs});
                 writeln!(log, "{rec}").map_err(|e| e.to_string())?;
             }
             if self.eval_every > 0 && (step.is_multiple_of(self.eval_every) || step == s.steps) {

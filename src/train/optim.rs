@@ -37,6 +37,16 @@ impl Adam {
 
     /// One update of every trainable tensor that received a gradient.
     pub fn step(&mut self, model: &mut Rpin, grads: &Gradients, lr: f32) {
+        self.step_from(model, GradSource::Graph(grads), lr);
+    }
+
+    /// One update from gradients gathered by name (flattened, in the stored layout; see
+    /// [`named_grads`]), as data-parallel training combines them.
+    pub fn step_named(&mut self, model: &mut Rpin, grads: &HashMap<String, Tensor<1>>, lr: f32) {
+        self.step_from(model, GradSource::Named(grads), lr);
+    }
+
+    fn step_from(&mut self, model: &mut Rpin, grads: GradSource<'_>, lr: f32) {
         self.t += 1;
         let mut u = Update {
             adam: self,
@@ -88,20 +98,28 @@ impl Adam {
     }
 }
 
+enum GradSource<'a> {
+    Graph(&'a Gradients),
+    Named(&'a HashMap<String, Tensor<1>>),
+}
+
 struct Update<'a> {
     adam: &'a mut Adam,
-    grads: &'a Gradients,
+    grads: GradSource<'a>,
     lr: f32,
 }
 
 impl Update<'_> {
     fn apply<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>) {
-        let Some(g) = t.grad(self.grads) else { return };
         let shape = t.dims();
         let n: usize = shape.iter().product();
+        let g = match self.grads {
+            GradSource::Graph(grads) => t.grad(grads).map(|g| g.reshape([n])),
+            GradSource::Named(map) => map.get(name).cloned(),
+        };
+        let Some(mut g) = g else { return };
         let a = &mut *self.adam;
         let p = t.clone().inner().reshape([n]);
-        let mut g = g.reshape([n]);
         if a.weight_decay > 0.0 {
             g = g + p.clone().mul_scalar(a.weight_decay);
         }
@@ -136,6 +154,42 @@ impl Visitor for Update<'_> {
     fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
         self.apply(name, t);
     }
+}
+
+/// Every trainable tensor's gradient by name, flattened in the stored layout, on the inner
+/// (non-autodiff) device.
+pub fn named_grads(model: &mut Rpin, grads: &Gradients) -> HashMap<String, Tensor<1>> {
+    struct Collect<'a> {
+        grads: &'a Gradients,
+        out: HashMap<String, Tensor<1>>,
+    }
+    impl Collect<'_> {
+        fn take<const D: usize>(&mut self, name: &str, t: &Tensor<D>) {
+            if let Some(g) = t.grad(self.grads) {
+                let n = g.dims().iter().product::<usize>();
+                self.out.insert(name.to_string(), g.reshape([n]));
+            }
+        }
+    }
+    impl Visitor for Collect<'_> {
+        fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
+            if kind == Kind::Param {
+                self.take(name, t);
+            }
+        }
+        fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
+            self.take(name, t);
+        }
+        fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
+            self.take(name, t);
+        }
+    }
+    let mut c = Collect {
+        grads,
+        out: HashMap::new(),
+    };
+    model.visit(&mut c);
+    c.out
 }
 
 /// The official schedule: linear warmup, then cosine decay over `max_iters` (both in samples).
