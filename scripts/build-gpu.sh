@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Builds what scripts/gpu-train.sh needs on a Linux machine with a GPU and its driver but no Rust
 # toolchain and no network: stripped `rpin` and `train` with the wgpu backend, the Vulkan loader
-# (libvulkan.so.1, for machines whose driver ships without it) and the SimB weights, in dist/gpu/.
+# (libvulkan.so.1, for machines whose driver ships without it) and the SimB weights, in dist/gpu/
+# and packed as dist/rpin-gpu.tar.gz.
 # Usage: scripts/build-gpu.sh   (RPIN_BIN=DIR to package prebuilt wgpu binaries)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,5 +28,7 @@ cp -L "$loader" "$out.new/lib/libvulkan.so.1"
 cp weights/simb.safetensors "$out.new/weights/"
 cp scripts/gpu-train.sh "$out.new/"
 rm -rf "$out" && mv "$out.new" "$out"
-du -sh "$out"
-echo "copy $out to the GPU machine and run: gpu/gpu-train.sh --minutes M --out DIR"
+# The two binaries share most of their code; the archive is what travels (under 60 MiB).
+tar -C dist -czf dist/rpin-gpu.tar.gz gpu
+du -sh "$out" dist/rpin-gpu.tar.gz
+echo "on the GPU machine: tar xzf rpin-gpu.tar.gz && gpu/gpu-train.sh --minutes M --out DIR"

@@ -3,21 +3,23 @@
 # prints `rpin bench train --device wgpu` at batch 32 and 200, then continues training from the
 # shipped SimB weights for M minutes (the schedule sized from the measured speed) and writes the
 # weights, the log and the training curve to DIR.
-# Usage: gpu-train.sh --minutes M --out DIR [--batch B]
-# Runs from the repository (after scripts/build-gpu.sh) or from a copy of dist/gpu/.
+# Usage: gpu-train.sh --minutes M --out DIR [--batch B] [--bench-steps N]
+# Runs from the repository (after scripts/build-gpu.sh) or from dist/rpin-gpu.tar.gz unpacked.
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 if [ -x "$here/bin/train" ]; then dist=$here; else dist=$here/../dist/gpu; fi
-minutes="" out="" batch=32
+minutes="" out="" batch=32 bench_steps=5
 while [ $# -gt 0 ]; do
   case $1 in
     --minutes) minutes=${2:-}; shift 2 ;;
     --out) out=${2:-}; shift 2 ;;
     --batch) batch=${2:-}; shift 2 ;;
+    --bench-steps) bench_steps=${2:-}; shift 2 ;;
     *) echo "gpu-train.sh: unknown argument $1 (usage: --minutes M --out DIR [--batch B])" >&2; exit 2 ;;
   esac
 done
-if ! [[ $minutes =~ ^[0-9]+([.][0-9]+)?$ ]] || [ -z "$out" ] || ! [[ $batch =~ ^[1-9][0-9]*$ ]]; then
+if ! [[ $minutes =~ ^[0-9]+([.][0-9]+)?$ ]] || [ -z "$out" ] || ! [[ $batch =~ ^[1-9][0-9]*$ ]] \
+  || ! [[ $bench_steps =~ ^[1-9][0-9]*$ ]]; then
   echo "gpu-train.sh: usage: --minutes M --out DIR [--batch B]" >&2; exit 2
 fi
 if [ ! -x "$dist/bin/train" ]; then
@@ -40,7 +42,7 @@ export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$(mktemp -d)}
 mkdir -p "$out"
 {
   for b in 32 200; do
-    "$dist/bin/rpin" bench train --device wgpu --config simb --batch $b --steps 5
+    "$dist/bin/rpin" bench train --device wgpu --config simb --batch $b --steps "$bench_steps"
   done
 } | tee "$out/bench.txt"
 sps=$(awk -v b="$batch" '$0 ~ "batch "b":" {print $NF}' "$out/bench.txt")

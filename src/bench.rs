@@ -113,7 +113,58 @@ pub struct TrainTimes {
     pub optim_ms: f64,
 }
 
-/// Training-step timings on SimB batches of `batch` samples.
+/// A batch of the config's shapes with random content (images, boxes, targets, masks and
+/// labels), as the official code is timed: PHYRE samples need simulated tasks.
+#[cfg(feature = "native")]
+fn synthetic_batch(cfg: &RpinConfig, batch: usize, step: u64) -> crate::data::HostBatch {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(step);
+    let (k, t, o) = (cfg.input_size, cfg.pred_size_train, cfg.max_num_objs);
+    let (h, w) = (cfg.input_height, cfg.input_width);
+    let mut uniform = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+        (0..n).map(|_| rng.random_range(lo..hi)).collect()
+    };
+    let images = uniform(batch * k * 3 * h * w, 0.0, 1.0);
+    let boxes = uniform(batch * k * o * 2, 8.0, w as f32 - 24.0)
+        .chunks(2)
+        .flat_map(|c| [c[0], c[1], c[0] + 16.0, c[1] + 16.0])
+        .collect();
+    let targets = uniform(batch * t * o * 4, 0.0, 1.0);
+    let m = cfg.mask_size;
+    let masks = if cfg.has_mask() {
+        uniform(batch * t * o * m * m, 0.0, 1.0)
+            .into_iter()
+            .map(|v| if v > 0.5 { 1.0 } else { 0.0 })
+            .collect()
+    } else {
+        vec![]
+    };
+    let labels = if cfg.has_classifier() {
+        uniform(batch, 0.0, 1.0)
+            .into_iter()
+            .map(|v| if v > 0.5 { 1.0 } else { 0.0 })
+            .collect()
+    } else {
+        vec![]
+    };
+    crate::data::HostBatch {
+        batch,
+        k,
+        t,
+        objects: o,
+        height: h,
+        width: w,
+        images,
+        boxes,
+        targets,
+        valid: vec![1.0; batch * o],
+        masks,
+        labels,
+    }
+}
+
+/// Training-step timings on batches of `batch` samples: SimB videos for SimB configs, random
+/// content of the right shapes for PHYRE ones.
 #[cfg(feature = "native")]
 pub fn train_times(
     cfg: &RpinConfig,
@@ -136,8 +187,12 @@ pub fn train_times(
     let (mut d, mut f, mut b, mut o, mut total) = (vec![], vec![], vec![], vec![], 0.0);
     for step in 0..steps + 1 {
         let t0 = Instant::now();
-        let (w, fl) = step_windows(0, step, &windows, batch, true, true);
-        let hb = fill_batch(&set, &w, &fl, k, t, cfg.max_num_objs);
+        let hb = if cfg.is_phyre() {
+            synthetic_batch(cfg, batch, step)
+        } else {
+            let (w, fl) = step_windows(0, step, &windows, batch, true, true);
+            fill_batch(&set, &w, &fl, k, t, cfg.max_num_objs)
+        };
         let (bt, tg) = to_device(&hb, &device);
         let t1 = Instant::now();
         let out = model.forward(&bt, t, true, None)?;

@@ -479,7 +479,7 @@ fn load_phyre_weights(path: &Path, device: &Device) -> Result<Rpin, String> {
     let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
     let model =
         rpin::model::weights::load_bytes(&bytes, None, device).map_err(|e| io_err(path, e))?;
-    if !model.cfg.name.starts_with("phyre") {
+    if !model.cfg.is_phyre() {
         return Err(format!(
             "{}: holds a '{}' model, not a PHYRE one",
             path.display(),

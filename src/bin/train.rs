@@ -152,7 +152,7 @@ fn main() -> ExitCode {
     if let Some(v) = a.pred_size_train {
         model.pred_size_train = v;
     }
-    let phyre = model.name.starts_with("phyre");
+    let phyre = model.is_phyre();
     let batch = model.solver.batch_size;
     if batch == 0 || a.steps == 0 {
         eprintln!("train: error: --batch and --steps must be positive");

@@ -212,6 +212,11 @@ impl RpinConfig {
         c
     }
 
+    /// A PHYRE model (one input frame of a PHYRE scene), as opposed to SimB.
+    pub fn is_phyre(&self) -> bool {
+        self.name.starts_with("phyre")
+    }
+
     pub fn has_mask(&self) -> bool {
         self.mask_size > 0
     }

@@ -192,7 +192,7 @@ impl Data {
     fn load(s: &RunSettings, out: &std::path::Path) -> Result<Self, String> {
         let cfg = &s.model;
         let (k, t) = (cfg.input_size, cfg.pred_size_train);
-        if !cfg.name.starts_with("phyre") {
+        if !cfg.is_phyre() {
             let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
             let train = SimbSet::generate(&sim_cfg, s.train_videos, TRAIN_SEED)
                 .map_err(|e| e.to_string())?;
@@ -435,6 +435,7 @@ impl Trainer {
         let mut window_t = Instant::now();
         let mut window_samples = 0usize;
         let mut sps = 0.0;
+        let mut unlogged: Option<serde_json::Value> = None;
         let save = |model: &mut Rpin, adam: &optim::Adam, step: u64, secs: f64| {
             checkpoint::save(&ckpt_path, model, adam, s, step, secs)
         };
@@ -496,10 +497,14 @@ impl Trainer {
             bar.set_position(step);
             bar.set_message(format!("loss {l:.5} lr {lr:.2e} {sps:.1} samples/s"));
             let secs = elapsed_before + start.elapsed().as_secs_f64();
+            let rec = serde_json::json!({"kind": "train", "step": step, "samples": step * s.batch as u64,
+                "loss": l, "position": position, "lr": lr, "samples_per_s": sps, "secs": secs});
             if step.is_multiple_of(self.log_every) || step == s.steps {
-                let rec = serde_json::json!({"kind": "train", "step": step, "samples": step * s.batch as u64,
-                    "loss": l, "position": position, "lr": lr, "samples_per_s": sps, "secs": secs});
                 writeln!(log, "{rec}").map_err(|e| e.to_string())?;
+                unlogged = None;
+            } else {
+                // Logged when the run stops before the next logged step.
+                unlogged = Some(rec);
             }
             if self.eval_every > 0 && (step.is_multiple_of(self.eval_every) || step == s.steps) {
                 let (line, mut rec) = data.validate(&model, t, &device);
@@ -517,6 +522,9 @@ impl Trainer {
                 save(&mut model, &adam, step, secs)?;
                 last_ckpt = Instant::now();
             }
+        }
+        if let Some(rec) = unlogged {
+            writeln!(log, "{rec}").map_err(|e| e.to_string())?;
         }
         let secs = elapsed_before + start.elapsed().as_secs_f64();
         save(&mut model, &adam, step, secs)?;
