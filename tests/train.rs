@@ -107,6 +107,17 @@ fn sigint_then_resume_loses_no_finished_step() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// (step, loss) of every training record in a run's log.
+fn train_losses(run: &Path) -> Vec<(u64, f64)> {
+    std::fs::read_to_string(run.join("log.jsonl"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|r| r["kind"] == "train")
+        .map(|r| (r["step"].as_u64().unwrap(), r["loss"].as_f64().unwrap()))
+        .collect()
+}
+
 fn run_train(args: &[&str]) -> (bool, String) {
     let o = Command::new(env!("CARGO_BIN_EXE_train"))
         .args(args)
@@ -243,16 +254,10 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
     );
     let (ok, err) = run_train(&[&base[..], &["--out", &out("split"), "--resume"]].concat());
     assert!(ok, "{err}");
-    let losses = |run: &str| -> Vec<(u64, f64)> {
-        std::fs::read_to_string(dir.join(run).join("log.jsonl"))
-            .unwrap()
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter(|r| r["kind"] == "train")
-            .map(|r| (r["step"].as_u64().unwrap(), r["loss"].as_f64().unwrap()))
-            .collect()
-    };
-    let (a, b) = (losses("full"), losses("split"));
+    let (a, b) = (
+        train_losses(&dir.join("full")),
+        train_losses(&dir.join("split")),
+    );
     assert_eq!(a.len(), 4);
     assert_eq!(
         a.iter().map(|x| x.0).collect::<Vec<_>>(),
@@ -296,12 +301,9 @@ fn two_cpu_replicas_follow_one_device() {
     let (ok, err) = run_train(&[&base[..], &["--out", &out("two"), "--devices", "cpu:2"]].concat());
     assert!(ok, "{err}");
     let losses = |run: &str| -> Vec<f64> {
-        std::fs::read_to_string(dir.join(run).join("log.jsonl"))
-            .unwrap()
-            .lines()
-            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-            .filter(|r| r["kind"] == "train")
-            .map(|r| r["loss"].as_f64().unwrap())
+        train_losses(&dir.join(run))
+            .into_iter()
+            .map(|r| r.1)
             .collect()
     };
     let (a, b) = (losses("one"), losses("two"));

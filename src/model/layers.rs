@@ -24,6 +24,29 @@ pub trait Visitor {
     fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>);
 }
 
+/// Something done to every trainable tensor (BatchNorm statistics excluded), whatever its rank;
+/// linear weights come in their stored `[in, out]` layout. Visit with [`Params`].
+pub trait ParamFn {
+    fn param<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>);
+}
+
+/// A [`Visitor`] that hands every trainable tensor to a [`ParamFn`].
+pub struct Params<'a, P: ParamFn>(pub &'a mut P);
+
+impl<P: ParamFn> Visitor for Params<'_, P> {
+    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
+        if kind == Kind::Param {
+            self.0.param(name, t);
+        }
+    }
+    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
+        self.0.param(name, t);
+    }
+    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
+        self.0.param(name, t);
+    }
+}
+
 pub fn join(prefix: &str, name: &str) -> String {
     if prefix.is_empty() {
         name.to_string()

@@ -332,12 +332,7 @@ impl Trainer {
             replicas.push(parallel::Replica::new(m, dev, single)?);
         }
         let main_pool = if single {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .build()
-                    .map_err(|e| e.to_string())?,
-            )
+            Some(parallel::single_thread_pool()?)
         } else {
             None
         };

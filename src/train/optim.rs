@@ -6,7 +6,7 @@ use std::collections::HashMap;
 use burn::tensor::Gradients;
 use burn::tensor::Tensor;
 
-use crate::model::layers::{Kind, Visitor};
+use crate::model::layers::{ParamFn, Params};
 use crate::model::weights::HostTensor;
 use crate::model::Rpin;
 
@@ -53,7 +53,7 @@ impl Adam {
             grads,
             lr,
         };
-        model.visit(&mut u);
+        model.visit(&mut Params(&mut u));
     }
 
     /// Moments as host tensors, for checkpoints.
@@ -109,8 +109,8 @@ struct Update<'a> {
     lr: f32,
 }
 
-impl Update<'_> {
-    fn apply<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>) {
+impl ParamFn for Update<'_> {
+    fn param<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>) {
         let shape = t.dims();
         let n: usize = shape.iter().product();
         let g = match self.grads {
@@ -142,20 +142,6 @@ impl Update<'_> {
     }
 }
 
-impl Visitor for Update<'_> {
-    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
-        if kind == Kind::Param {
-            self.apply(name, t);
-        }
-    }
-    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
-        self.apply(name, t);
-    }
-    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
-        self.apply(name, t);
-    }
-}
-
 /// Every trainable tensor's gradient by name, flattened in the stored layout, on the inner
 /// (non-autodiff) device.
 pub fn named_grads(model: &mut Rpin, grads: &Gradients) -> HashMap<String, Tensor<1>> {
@@ -163,32 +149,19 @@ pub fn named_grads(model: &mut Rpin, grads: &Gradients) -> HashMap<String, Tenso
         grads: &'a Gradients,
         out: HashMap<String, Tensor<1>>,
     }
-    impl Collect<'_> {
-        fn take<const D: usize>(&mut self, name: &str, t: &Tensor<D>) {
+    impl ParamFn for Collect<'_> {
+        fn param<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>) {
             if let Some(g) = t.grad(self.grads) {
                 let n = g.dims().iter().product::<usize>();
                 self.out.insert(name.to_string(), g.reshape([n]));
             }
         }
     }
-    impl Visitor for Collect<'_> {
-        fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
-            if kind == Kind::Param {
-                self.take(name, t);
-            }
-        }
-        fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
-            self.take(name, t);
-        }
-        fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
-            self.take(name, t);
-        }
-    }
     let mut c = Collect {
         grads,
         out: HashMap::new(),
     };
-    model.visit(&mut c);
+    model.visit(&mut Params(&mut c));
     c.out
 }
 

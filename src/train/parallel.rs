@@ -15,7 +15,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::optim::named_grads;
 use crate::data::{to_device, HostBatch};
-use crate::model::layers::{Kind, Visitor};
+use crate::model::layers::{ParamFn, Params};
 use crate::model::loss::loss;
 use crate::model::Rpin;
 
@@ -40,12 +40,7 @@ impl Replica {
     /// cores instead of each spreading over all of them).
     pub fn new(model: Rpin, device: Device, single_thread: bool) -> Result<Self, String> {
         let pool = if single_thread {
-            Some(
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .build()
-                    .map_err(|e| e.to_string())?,
-            )
+            Some(single_thread_pool()?)
         } else {
             None
         };
@@ -55,6 +50,14 @@ impl Replica {
             pool,
         })
     }
+}
+
+/// A pool of one thread, for a CPU replica's computation.
+pub fn single_thread_pool() -> Result<rayon::ThreadPool, String> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| e.to_string())
 }
 
 /// One part of a step on one model: forward, loss, backward, gradients by name.
@@ -154,38 +157,24 @@ pub fn combine(
 /// Copies the main model's parameters into the replicas (fresh leaves on their devices).
 pub fn broadcast(main: &mut Rpin, replicas: &mut [Replica]) {
     let mut c = Collect(HashMap::new());
-    main.visit(&mut c);
+    main.visit(&mut Params(&mut c));
     for r in replicas {
         let mut set = Set {
             params: &c.0,
             device: r.device.clone(),
         };
-        r.model.visit(&mut set);
+        r.model.visit(&mut Params(&mut set));
     }
 }
 
 /// Parameters (not BatchNorm statistics), flattened, by name.
 struct Collect(HashMap<String, Tensor<1>>);
 
-impl Collect {
-    fn take<const D: usize>(&mut self, name: &str, t: &Tensor<D>) {
+impl ParamFn for Collect {
+    fn param<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>) {
         let n = t.dims().iter().product::<usize>();
         self.0
             .insert(name.to_string(), t.clone().inner().reshape([n]));
-    }
-}
-
-impl Visitor for Collect {
-    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
-        if kind == Kind::Param {
-            self.take(name, t);
-        }
-    }
-    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
-        self.take(name, t);
-    }
-    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
-        self.take(name, t);
     }
 }
 
@@ -194,27 +183,13 @@ struct Set<'a> {
     device: Device,
 }
 
-impl Set<'_> {
-    fn put<const D: usize>(&self, name: &str, t: &mut Tensor<D>) {
+impl ParamFn for Set<'_> {
+    fn param<const D: usize>(&mut self, name: &str, t: &mut Tensor<D>) {
         if let Some(p) = self.params.get(name) {
             let inner = self.device.clone().inner();
             let p = p.clone().to_device(&inner).reshape(t.dims());
             *t = Tensor::autodiff(p).require_grad();
         }
-    }
-}
-
-impl Visitor for Set<'_> {
-    fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, kind: Kind) {
-        if kind == Kind::Param {
-            self.put(name, t);
-        }
-    }
-    fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
-        self.put(name, t);
-    }
-    fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
-        self.put(name, t);
     }
 }
 
