@@ -18,15 +18,20 @@ if [ "${#dirs[@]}" -eq 0 ]; then
     [ -f "$d/io.safetensors" ] && dirs+=("$d")
   done
 fi
+# Every check runs; the exit status says whether any failed.
+failed=()
+check() { # what, args...
+  local what=$1; shift
+  echo "== $what (wgpu, VK_ICD_FILENAMES=${VK_ICD_FILENAMES:-unset})"
+  "$RPIN_BIN/rpin" parity "$@" --device wgpu || failed+=("$what")
+}
 for d in "${dirs[@]}"; do
-  echo "== $d (wgpu, VK_ICD_FILENAMES=${VK_ICD_FILENAMES:-unset})"
-  "$RPIN_BIN/rpin" parity "$d" --device wgpu --tolerance 1e-3
-  if [ -f "$d/grads.safetensors" ]; then
-    echo "== $d --grads (wgpu)"
-    "$RPIN_BIN/rpin" parity "$d" --device wgpu --grads
-  fi
-  if [ -f "$d/steps.safetensors" ]; then
-    echo "== $d --steps (wgpu)"
-    "$RPIN_BIN/rpin" parity "$d" --device wgpu --steps
-  fi
+  check "$d" "$d" --tolerance 1e-3
+  [ -f "$d/grads.safetensors" ] && check "$d --grads" "$d" --grads
+  [ -f "$d/steps.safetensors" ] && check "$d --steps" "$d" --steps
 done
+if [ "${#failed[@]}" -gt 0 ]; then
+  echo "out of tolerance: ${failed[*]}"
+  exit 1
+fi
+echo "all within tolerance"

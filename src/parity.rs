@@ -655,11 +655,15 @@ pub fn run_steps(dir: &Path, inner: &Device) -> Result<Report, String> {
                 .push(format!("step {i}: lr {lr:e} vs official {official_lr:e}"));
         }
         let (l, grads) = fx.backward(iteration)?;
-        report.compare_scalar(
-            &format!("step {i} loss"),
-            l,
-            s["loss"].as_f64().unwrap_or(f64::NAN),
-        );
+        // The README's tolerance for a step's loss is relative to the loss itself.
+        let official = s["loss"].as_f64().unwrap_or(f64::NAN);
+        let rel = ((l as f64 - official) / official).abs() as f32;
+        report.lines.push(format!(
+            "step {i} loss            ours {l:.7} fixture {official:.7} relative_diff {rel:.3e} (tolerance 1e-4)"
+        ));
+        if !within(rel, 1e-4) {
+            report.failed = true;
+        }
         adam.step(&mut fx.model, &grads, lr as f32);
         iteration += batch;
     }
