@@ -24,7 +24,17 @@ fn checkpoint_step(path: &Path) -> u64 {
 
 #[test]
 fn sigint_then_resume_loses_no_finished_step() {
-    let out = std::env::temp_dir().join(format!("rpin-train-test-{}", std::process::id()));
+    interrupt_then_resume("-INT");
+}
+
+/// SIGTERM (as `timeout` or a scheduler sends it) saves like Ctrl-C.
+#[test]
+fn sigterm_then_resume_loses_no_finished_step() {
+    interrupt_then_resume("-TERM");
+}
+
+fn interrupt_then_resume(signal: &str) {
+    let out = std::env::temp_dir().join(format!("rpin-train-test{signal}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let args = |resume: bool| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_train"));
@@ -70,9 +80,8 @@ fn sigint_then_resume_loses_no_finished_step() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    // SIGINT, as Ctrl-C sends it.
     let ok = Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
+        .args([signal, &child.id().to_string()])
         .status()
         .unwrap();
     assert!(ok.success());

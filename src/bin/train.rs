@@ -203,7 +203,7 @@ fn main() -> ExitCode {
     {
         let stop = stop.clone();
         let _ = ctrlc::set_handler(move || {
-            eprintln!("\ninterrupted: saving a checkpoint");
+            eprintln!("\ninterrupted (Ctrl-C or SIGTERM): saving a checkpoint");
             stop.store(true, Ordering::SeqCst);
         });
     }
