@@ -333,3 +333,54 @@ fn two_cpu_replicas_follow_one_device() {
     assert!(!ok && err.contains("cannot be split"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A finished run is never overwritten: a second `train` into its folder is refused (exit 2,
+/// nothing changed) unless `--resume`, and `--force` moves it aside instead of deleting it.
+#[test]
+fn an_existing_run_is_refused_or_moved_aside() {
+    let dir = std::env::temp_dir().join(format!("rpin-train-exists-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("run");
+    let args = [
+        "--config",
+        "simb-small",
+        "--steps",
+        "1",
+        "--batch",
+        "2",
+        "--train-videos",
+        "2",
+        "--val-videos",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let (ok, err) = run_train(&args);
+    assert!(ok, "{err}");
+    let before = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_train"))
+        .args(args)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("holds a run"), "{err}");
+    assert_eq!(
+        std::fs::read(out.join("checkpoint.safetensors")).unwrap(),
+        before
+    );
+    let (ok, err) = run_train(&[&args[..], &["--force"]].concat());
+    assert!(ok && err.contains("moved the old run"), "{err}");
+    let moved: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("run.old-"))
+        .collect();
+    assert_eq!(moved.len(), 1);
+    assert_eq!(
+        std::fs::read(moved[0].path().join("checkpoint.safetensors")).unwrap(),
+        before
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

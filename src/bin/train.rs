@@ -69,6 +69,10 @@ struct Args {
     /// Continue from OUT/checkpoint.safetensors.
     #[arg(long)]
     resume: bool,
+    /// Start a new run in an OUT that holds one, after moving the old run aside to
+    /// OUT.old-<unix time> (nothing is deleted).
+    #[arg(long, conflicts_with = "resume")]
+    force: bool,
     /// Seconds between checkpoints.
     #[arg(long, default_value_t = 120.0)]
     checkpoint_secs: f64,
@@ -178,6 +182,28 @@ fn main() -> ExitCode {
             eprintln!("train: error: --minutes must be a positive number");
             return ExitCode::from(2);
         }
+    }
+    // A new run never writes over an old one.
+    let holds_run = ["checkpoint.safetensors", "log.jsonl", "model.safetensors"]
+        .iter()
+        .any(|f| a.out.join(f).exists());
+    if holds_run && !a.resume {
+        if !a.force {
+            eprintln!(
+                "train: error: {} holds a run; pass --resume to continue it or --force to move it aside",
+                a.out.display()
+            );
+            return ExitCode::from(2);
+        }
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        let aside = PathBuf::from(format!("{}.old-{secs}", a.out.display()));
+        if let Err(e) = std::fs::rename(&a.out, &aside) {
+            eprintln!("train: error: moving {} aside: {e}", a.out.display());
+            return ExitCode::from(2);
+        }
+        eprintln!("moved the old run to {}", aside.display());
     }
     // A device that is not there is bad input: refused before any data or file is made.
     let devices = a.devices.clone().map_or_else(|| vec![a.device], |d| d.0);
