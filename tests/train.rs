@@ -384,3 +384,21 @@ fn an_existing_run_is_refused_or_moved_aside() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An empty SimB training or validation set is bad input, refused before any file is made.
+#[test]
+fn empty_simb_sets_are_exit_2() {
+    let dir = std::env::temp_dir().join(format!("rpin-train-empty-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    for flag in ["--train-videos", "--val-videos"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_train"))
+            .args(["--config", "simb-small", "--steps", "1", flag, "0", "--out"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flag} 0: {err}");
+        assert!(err.contains("must be positive"), "{flag} 0: {err}");
+        assert!(!dir.exists(), "{flag} 0 wrote {}", dir.display());
+    }
+}

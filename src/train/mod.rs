@@ -443,7 +443,15 @@ impl Trainer {
             {
                 break;
             }
-            let Ok((st, hb)) = rx.recv() else { break };
+            let Ok((st, hb)) = rx.recv() else {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                // The batch thread only ends early by panicking.
+                return Err(format!(
+                    "the batch thread stopped at step {step}; the last checkpoint is intact"
+                ));
+            };
             let hb = hb?;
             debug_assert_eq!(st, step);
             let iteration = step * s.batch as u64;
