@@ -42,14 +42,17 @@ pub struct LossParts {
 }
 
 fn bce<const D: usize>(p: Tensor<D>, y: Tensor<D>) -> Tensor<D> {
-    // PyTorch clamps each log at -100. Clamping the log's argument instead keeps the gradient
-    // finite when a probability saturates to exactly 0 or 1 (clamping the log after would give
-    // 0 * inf = NaN); f32's smallest normal number puts the floor at -87.3, which differs from
-    // PyTorch only for probabilities below 1e-38.
+    // The value as PyTorch's: each log clamped (at f32's smallest normal number, -87.3, where
+    // PyTorch uses -100: they differ only for probabilities below 1e-38).
     let tiny = f32::MIN_POSITIVE as f64;
-    let lp = p.clone().clamp_min(tiny).log();
-    let lq = p.neg().add_scalar(1.0).clamp_min(tiny).log();
-    (y.clone() * lp + y.neg().add_scalar(1.0) * lq).neg()
+    let pd = p.clone().detach();
+    let lp = pd.clone().clamp_min(tiny).log();
+    let lq = pd.clone().neg().add_scalar(1.0).clamp_min(tiny).log();
+    let value = (y.clone() * lp + y.clone().neg().add_scalar(1.0) * lq).neg();
+    // The gradient as PyTorch's `binary_cross_entropy_backward`: (p - y) / max(p (1 - p), 1e-12),
+    // which stays finite where p saturates to 0 or 1 and damps pixels whose p(1 - p) underflows.
+    let coef = (pd.clone() - y) / (pd.clone() * pd.clone().neg().add_scalar(1.0)).clamp_min(1e-12);
+    value + (p - pd) * coef
 }
 
 pub fn loss(
@@ -116,4 +119,46 @@ pub fn loss(
         seq_weighted,
         seq_bce,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    /// The gradient is PyTorch's `(p - y) / max(p (1 - p), 1e-12)`, saturated probabilities
+    /// included, and the value its clamped-log BCE.
+    #[test]
+    fn bce_gradient_is_pytorchs() {
+        let device = Device::flex().autodiff();
+        let ps = [1e-14f32, 0.3, 0.5, 0.999, 1.0, 0.0];
+        let ys = [1f32, 0.0, 1.0, 1.0, 0.0, 1.0];
+        let p: Tensor<1> =
+            Tensor::from_data(TensorData::new(ps.to_vec(), [6]), &device).require_grad();
+        let y: Tensor<1> = Tensor::from_data(TensorData::new(ys.to_vec(), [6]), &device);
+        let l = bce(p.clone(), y);
+        let value = l
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .into_vec::<f32>()
+            .unwrap();
+        let g = p.grad(&l.sum().backward()).unwrap();
+        let g = g.into_data().convert::<f32>().into_vec::<f32>().unwrap();
+        for i in 0..6 {
+            let (p, y) = (ps[i] as f64, ys[i] as f64);
+            let want = (p - y) / (p * (1.0 - p)).max(1e-12);
+            assert!(
+                (g[i] as f64 - want).abs() <= 1e-5 * want.abs().max(1.0),
+                "p {p} y {y}: {} vs {want}",
+                g[i]
+            );
+            let tiny = f32::MIN_POSITIVE as f64;
+            let v = -(y * p.max(tiny).ln() + (1.0 - y) * (1.0 - p).max(tiny).ln());
+            assert!(
+                (value[i] as f64 - v).abs() <= 1e-4 * v.max(1.0),
+                "p {p} y {y}"
+            );
+        }
+    }
 }
