@@ -141,10 +141,14 @@ mod tests {
             .clone()
             .into_data()
             .convert::<f32>()
-            .into_vec::<f32>()
+            .try_into_vec::<f32>()
             .unwrap();
         let g = p.grad(&l.sum().backward()).unwrap();
-        let g = g.into_data().convert::<f32>().into_vec::<f32>().unwrap();
+        let g = g
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap();
         for i in 0..6 {
             let (p, y) = (ps[i] as f64, ys[i] as f64);
             let want = (p - y) / (p * (1.0 - p)).max(1e-12);
