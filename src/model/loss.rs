@@ -121,7 +121,8 @@ pub fn loss(
     })
 }
 
-#[cfg(test)]
+// Needs autodiff, which only the native build enables.
+#[cfg(all(test, feature = "native"))]
 mod tests {
     use super::*;
     use burn::tensor::TensorData;
