@@ -180,9 +180,11 @@ pub fn train_times(
     let device = inner.clone().autodiff();
     let mut model = Rpin::new(cfg, 0, &device)?;
     let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);
-    let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
-    let set = SimbSet::generate(&sim_cfg, 20, TRAIN_SEED).map_err(|e| e.to_string())?;
     let (k, t) = (cfg.input_size, cfg.pred_size_train);
+    // SimB videos only where they are used: PHYRE configs time random batches.
+    let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
+    let set = SimbSet::generate(&sim_cfg, if cfg.is_phyre() { 0 } else { 20 }, TRAIN_SEED)
+        .map_err(|e| e.to_string())?;
     let windows = set.windows(k, t);
     let (mut d, mut f, mut b, mut o, mut total) = (vec![], vec![], vec![], vec![], 0.0);
     for step in 0..steps + 1 {

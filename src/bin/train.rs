@@ -220,11 +220,6 @@ fn main() -> ExitCode {
         );
         return ExitCode::from(2);
     }
-    // LibTorch replicas compute on their own threads; one intra-op thread each (read by
-    // LibTorch when it starts).
-    if devices.len() > 1 && devices[0].backend == rpin::device::Backend::Tch {
-        std::env::set_var("OMP_NUM_THREADS", "1");
-    }
     if !phyre && (settings.train_videos == 0 || settings.val_videos == 0) {
         eprintln!("train: error: --train-videos and --val-videos must be positive for SimB");
         return ExitCode::from(2);

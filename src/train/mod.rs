@@ -314,6 +314,14 @@ impl Trainer {
         let s = &self.settings;
         let cfg = &s.model;
         let main_spec = *self.devices.first().ok_or("no device given")?;
+        // Checked before anything is opened or written.
+        if s.batch < self.devices.len() {
+            return Err(format!(
+                "a batch of {} cannot be split over {} devices",
+                s.batch,
+                self.devices.len()
+            ));
+        }
         let inner = crate::device::open(main_spec)?;
         let device = inner.clone().autodiff();
         let names: Vec<String> = self
@@ -380,13 +388,6 @@ impl Trainer {
             eprintln!("starting from the weights in {}", init.display());
         }
         parallel::broadcast(&mut model, &mut replicas);
-        if s.batch < self.devices.len() {
-            return Err(format!(
-                "a batch of {} cannot be split over {} devices",
-                s.batch,
-                self.devices.len()
-            ));
-        }
         let data = Arc::new(Data::load(s, &self.out)?);
         let t = cfg.pred_size_train;
 
