@@ -8,6 +8,9 @@ step() { echo; echo "== $* ($(( $(date +%s) - start ))s)"; }
 step setup
 scripts/setup.sh
 
+step "node test: the static server refuses paths outside its folders"
+node --test tests/serve.test.mjs
+
 step "cargo fmt --check"
 cargo fmt --all -- --check
 

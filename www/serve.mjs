@@ -37,8 +37,8 @@ const MIME = {
   ".bin": "application/octet-stream",
 };
 
-/** Maps a request path to a file inside one of ROOTS, or null (never outside a root). */
-export function resolvePath(urlPath) {
+/** Maps a request path to {file, dir}: a path inside one of ROOTS and that root, or null. */
+function locate(urlPath) {
   let path;
   try {
     path = decodeURIComponent(urlPath);
@@ -52,9 +52,36 @@ export function resolvePath(urlPath) {
     if (rest.split("/").some((part) => part === "..")) return null;
     const file = resolve(dir, "." + sep + rest);
     if (file !== dir && !file.startsWith(dir + sep)) return null;
-    return file;
+    return { file, dir };
   }
   return null;
+}
+
+/** Maps a request path to a file inside one of ROOTS, or null (never outside a root). */
+export function resolvePath(urlPath) {
+  const hit = locate(urlPath);
+  return hit ? hit.file : null;
+}
+
+/**
+ * The regular file a request path names, after symlinks: {file, size}, or {code} (403 for a
+ * path that leaves its root, symlinks included; 404 for nothing there).
+ */
+export async function resolveFile(urlPath) {
+  const hit = locate(urlPath);
+  if (!hit) return { code: 403 };
+  let root, file;
+  try {
+    root = await fs.realpath(hit.dir);
+    file = await fs.realpath(hit.file);
+    if ((await fs.stat(file)).isDirectory()) file = await fs.realpath(join(file, "index.html"));
+  } catch {
+    return { code: 404 };
+  }
+  if (file !== root && !file.startsWith(root + sep)) return { code: 403 };
+  const st = await fs.stat(file).catch(() => null);
+  if (!st || !st.isFile()) return { code: 404 };
+  return { file, size: st.size };
 }
 
 async function handle(req, res) {
@@ -63,23 +90,22 @@ async function handle(req, res) {
     res.end(req.method === "HEAD" ? undefined : text + "\n");
   };
   if (req.method !== "GET" && req.method !== "HEAD") return send(405, "method not allowed");
-  const url = new URL(req.url, "http://localhost");
-  let file = resolvePath(url.pathname);
-  if (!file) return send(403, "forbidden");
-  let st;
+  let url;
   try {
-    st = await fs.stat(file);
-    if (st.isDirectory()) {
-      file = join(file, "index.html");
-      st = await fs.stat(file);
-    }
+    url = new URL(req.url, "http://localhost");
   } catch {
-    return send(404, "not found: " + url.pathname);
+    return send(400, "bad request");
   }
-  if (!st.isFile()) return send(404, "not found: " + url.pathname);
+  // The raw target too: URL parsing removes "/../" before `resolveFile` could see it.
+  const raw = req.url.split("?")[0];
+  if (raw.split("/").some((part) => part === ".." || part === ".")) return send(403, "forbidden");
+  const hit = await resolveFile(url.pathname);
+  if (hit.code === 403) return send(403, "forbidden");
+  if (hit.code) return send(404, "not found: " + url.pathname);
+  const { file, size } = hit;
   res.writeHead(200, {
     "Content-Type": MIME[extname(file).toLowerCase()] || "application/octet-stream",
-    "Content-Length": st.size,
+    "Content-Length": size,
     "Cache-Control": "no-cache",
     "X-Content-Type-Options": "nosniff",
   });
