@@ -103,6 +103,42 @@ for (const [name, t] of Object.entries(header)) {
   off += data.length;
   parts.push(data);
 }
+// The converted tensors get their own checksum, computed as src/model/weights.rs does: FNV-1a
+// (64 bit) over each tensor in name order (name, dtype, shape, bytes, each length-prefixed),
+// then every other metadata entry in key order.
+function checksum(tensors, meta) {
+  let h = 0xcbf29ce484222325n;
+  const eat = (bytes) => {
+    for (const b of bytes) h = BigInt.asUintN(64, (h ^ BigInt(b)) * 0x100000001b3n);
+  };
+  const u64 = (v) => {
+    const b = Buffer.alloc(8);
+    b.writeBigUInt64LE(BigInt(v));
+    return b;
+  };
+  const field = (bytes) => {
+    eat(u64(bytes.length));
+    eat(bytes);
+  };
+  const order = (a, b) => (a < b ? -1 : a > b ? 1 : 0);
+  for (const [name, t] of [...tensors].sort((a, b) => order(a[0], b[0]))) {
+    field(Buffer.from(name));
+    field(Buffer.from(t.dtype));
+    field(Buffer.concat(t.shape.map(u64)));
+    field(t.data);
+  }
+  for (const k of Object.keys(meta).filter((k) => k !== "rpin_checksum").sort(order)) {
+    field(Buffer.from(k));
+    field(Buffer.from(meta[k]));
+  }
+  return "fnv1a64:" + h.toString(16).padStart(16, "0");
+}
+if (out.__metadata__ && out.__metadata__.rpin_checksum) {
+  const tensors = Object.entries(out)
+    .filter(([name]) => name !== "__metadata__")
+    .map(([name, t], i) => [name, { ...t, data: parts[i] }]);
+  out.__metadata__.rpin_checksum = checksum(tensors, out.__metadata__);
+}
 let hj = Buffer.from(JSON.stringify(out));
 hj = Buffer.concat([hj, Buffer.alloc((8 - (hj.length % 8)) % 8, 0x20)]);
 const len = Buffer.alloc(8);

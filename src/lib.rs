@@ -5,6 +5,7 @@
 
 pub mod data;
 pub mod eval;
+pub mod hash;
 pub mod model;
 pub mod plan;
 pub mod render;
@@ -12,7 +13,11 @@ pub mod sim;
 
 pub mod bench;
 #[cfg(feature = "native")]
+pub mod cli;
+#[cfg(feature = "native")]
 pub mod device;
+#[cfg(feature = "native")]
+pub mod io;
 #[cfg(feature = "native")]
 pub mod parity;
 #[cfg(feature = "native")]

@@ -161,7 +161,7 @@ pub fn run_with_tolerance(dir: &Path, device: &Device, tolerance: f32) -> Result
         }
         any = true;
         report.lines.push(format!("# weights {file}"));
-        let (tensors, _) = read_file(&path).map_err(|e| e.to_string())?;
+        let (tensors, _) = read_file(&path).map_err(|e| crate::io::err(&path, e))?;
         let mut model = Rpin::new(&cfg, 0, device)?;
         load_into(&mut model, tensors).map_err(|e| e.to_string())?;
         check_model(&model, &cfg, &io, loss_json.as_ref(), device, &mut report)?;
@@ -362,8 +362,8 @@ impl TrainFixture {
         cfg.solver.max_iters = max_iters;
         let io = Io(read_io(&read("io.safetensors")?)?);
         let device = inner.clone().autodiff();
-        let (tensors, _) =
-            read_file(&dir.join("weights.safetensors")).map_err(|e| e.to_string())?;
+        let path = dir.join("weights.safetensors");
+        let (tensors, _) = read_file(&path).map_err(|e| crate::io::err(&path, e))?;
         let mut model = Rpin::new(&cfg, 0, &device)?;
         load_into(&mut model, tensors).map_err(|e| e.to_string())?;
         let batch = batch_from_io(&io, &cfg, &device)?;

@@ -295,6 +295,9 @@ pub fn plan_phyre(
 ) -> Result<Vec<PhyrePlanRow>, String> {
     use crate::sim::phyre::{load_tasks, simulate, Status};
     use rand::seq::SliceRandom;
+    if task_ids.is_empty() {
+        return Err("no tasks to plan".into());
+    }
     let tasks = load_tasks().map_err(|e| e.to_string())?;
     let (mut model_sum, mut random_sum) = (0.0, 0.0);
     let (mut model_solved, mut random_solved) = (0usize, 0usize);
@@ -304,6 +307,11 @@ pub fn plan_phyre(
             .map_err(|e| e.to_string())?
             .into_iter()
             .unzip();
+        if actions.is_empty() {
+            return Err(format!(
+                "task {id}: no valid action among the {candidates} candidates, so nothing to rank (raise --candidates)"
+            ));
+        }
         let scores = score_balls(model, task, &balls, batch, device, |_| {})?;
         let mut by_model: Vec<usize> = (0..actions.len()).collect();
         by_model.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
@@ -337,7 +345,7 @@ pub fn plan_phyre(
         random_solved += r.is_some() as usize;
         progress(ti + 1, task_ids.len());
     }
-    let n = task_ids.len().max(1) as f64;
+    let n = task_ids.len() as f64;
     Ok(vec![
         PhyrePlanRow {
             name: "rpin".into(),

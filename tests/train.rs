@@ -164,6 +164,21 @@ fn init_weights_start_the_run_and_the_wrong_architecture_is_refused() {
     let (ok, err) =
         run_train(&[&base[..], &["--out", &out(&dir.join("b")), "--init", &w]].concat());
     assert!(ok && err.contains("starting from the weights"), "{err}");
+    // An official `.pth` checkpoint starts a run of its architecture.
+    let pth = format!(
+        "{}/tests/fixtures/simb_seed0/checkpoint.pth",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let mut full = base.to_vec();
+    full[1] = "simb";
+    let (ok, err) = run_train(
+        &[
+            &full[..],
+            &["--out", &out(&dir.join("pth")), "--init", &pth],
+        ]
+        .concat(),
+    );
+    assert!(ok && err.contains("starting from the weights"), "{err}");
     // The same file cannot start a model of another architecture.
     let mut other = base.to_vec();
     other[1] = "simb";
@@ -261,8 +276,20 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
         checkpoint_step(&dir.join("split/checkpoint.safetensors")),
         2
     );
+    // Records past the checkpoint, as a kill -9 between logging and saving leaves them (the
+    // last one cut short): the resumed run logs those steps again, once.
+    let log = dir.join("split/log.jsonl");
+    let mut text = std::fs::read_to_string(&log).unwrap();
+    text += "{\"kind\":\"train\",\"step\":3,\"loss\":9.0}\n{\"kind\":\"val\",\"step\":3,\"error_x1000\":1.0}\n{\"kind\":\"train\",\"st";
+    std::fs::write(&log, text).unwrap();
     let (ok, err) = run_train(&[&base[..], &["--out", &out("split"), "--resume"]].concat());
     assert!(ok, "{err}");
+    let records: Vec<serde_json::Value> = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(records.iter().all(|r| r["kind"] == "train"), "{records:?}");
     let (a, b) = (
         train_losses(&dir.join("full")),
         train_losses(&dir.join("split")),

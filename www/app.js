@@ -109,19 +109,49 @@ const engineFor = (backend) => (backend === "webgpu" && gpuEngine ? gpuEngine : 
 function readHash() {
   const h = new URLSearchParams(location.hash.slice(1));
   const out = {};
-  if (h.get("mode")) out.mode = h.get("mode");
-  const balls = Number(h.get("balls"));
-  if (Number.isInteger(balls) && balls >= 3 && balls <= 6) out.balls = balls;
-  const seed = Number(h.get("seed"));
-  if (h.has("seed") && Number.isInteger(seed) && seed >= 0 && seed < 2 ** 32) out.seed = seed;
-  const steps = Number(h.get("steps"));
-  if ([20, 40, 60, 96].includes(steps)) out.steps = steps;
-  const v = (h.get("v") || "").split(",").map(Number);
-  if (v.length === 2 && v.every(Number.isFinite) && Math.hypot(v[0], v[1]) <= MAX_SPEED + 1e-6) out.v = v;
-  if (/^\d{5}:\d{3}$/.test(h.get("task") || "")) out.task = h.get("task");
-  const a = (h.get("a") || "").split(",").map(Number);
-  if (a.length === 3 && a.every((x) => Number.isFinite(x) && x >= 0 && x <= 1)) out.a = a;
+  // Keys whose values cannot be used (garbage, out of range, NaN): reported, then ignored, so
+  // a bad link still opens a usable page.
+  const bad = [];
+  const take = (key, parse) => {
+    if (!h.has(key)) return;
+    const v = parse(h.get(key));
+    if (v === undefined) bad.push(key);
+    else out[key] = v;
+  };
+  take("mode", (m) => (m === "simb" || m === "phyre" ? m : undefined));
+  take("balls", (x) => {
+    const balls = Number(x);
+    return Number.isInteger(balls) && balls >= 3 && balls <= 6 ? balls : undefined;
+  });
+  take("seed", (x) => {
+    const seed = x.trim() === "" ? NaN : Number(x);
+    return Number.isInteger(seed) && seed >= 0 && seed < 2 ** 32 ? seed : undefined;
+  });
+  take("steps", (x) => ([20, 40, 60, 96].includes(Number(x)) ? Number(x) : undefined));
+  take("v", (x) => {
+    const v = x.split(",").map(Number);
+    return v.length === 2 && v.every(Number.isFinite) && Math.hypot(v[0], v[1]) <= MAX_SPEED + 1e-6 ? v : undefined;
+  });
+  take("task", (x) => (/^\d{5}:\d{3}$/.test(x) ? x : undefined));
+  take("a", (x) => {
+    const a = x.split(",").map(Number);
+    return a.length === 3 && a.every((v) => Number.isFinite(v) && v >= 0 && v <= 1) ? a : undefined;
+  });
+  const known = new Set(["mode", "balls", "seed", "steps", "v", "task", "a"]);
+  for (const k of h.keys()) if (!known.has(k) && !bad.includes(k)) bad.push(k);
+  out.bad = bad;
   return out;
+}
+
+/** Names the link's unusable parts in the page (the rest of the link still applies). */
+function reportBadHash(bad) {
+  if (!bad.length) return;
+  const h = new URLSearchParams(location.hash.slice(1));
+  const shown = bad.map((k) => {
+    const v = h.get(k) || "";
+    return `${k.slice(0, 20)}=${v.length > 24 ? v.slice(0, 24) + "…" : v}`;
+  });
+  showNotice(`Ignored in the link: ${shown.join(", ")} (not a valid value).`);
 }
 
 let phyre = null; // the PHYRE tab, once the build has it
@@ -734,6 +764,7 @@ window.rpinTest = {
 
 async function applyHash() {
   const h = readHash();
+  reportBadHash(h.bad);
   if (h.steps) {
     S.steps = h.steps;
     $("steps").value = String(h.steps);

@@ -81,7 +81,10 @@ export function setupPhyre(ctx) {
   async function openTask(id, action, run) {
     const tpl = id.split(":")[0];
     const t = fillTasks(tpl);
-    if (!t.tasks.includes(id)) id = t.tasks[0];
+    if (!t.tasks.includes(id)) {
+      ctx.showNotice(`There is no PHYRE task ${id} in this build; showing ${t.tasks[0]} instead.`);
+      id = t.tasks[0];
+    }
     $("phyre-task").value = id;
     if (solving) solving.cancelled = true;
     P.heat = null;

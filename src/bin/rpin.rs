@@ -1,14 +1,15 @@
 //! `rpin`: the sandbox, the model and the evaluation from the command line. Each subcommand is
 //! a thin wrapper over a library function; any error prints one line and exits 2.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use burn::tensor::Device;
+use clap::builder::PossibleValuesParser;
 use clap::{Args, Parser, Subcommand};
+use rpin::cli::{positive_f32, u64_in, usize_in, CONFIGS, SETUPS};
 use rpin::device::DeviceSpec;
+use rpin::io::{err as io_err, write_png};
 use rpin::model::{Rpin, RpinConfig};
 use rpin::render::render_simb_video_frame;
 use rpin::sim::simb::{bench_videos_per_sec, write_dataset_json, SimbConfig};
@@ -43,7 +44,7 @@ enum Cmd {
         #[arg(long)]
         labels: PathBuf,
         /// Only templates whose number is even or odd (held-out checks).
-        #[arg(long)]
+        #[arg(long, value_parser = ["even", "odd"])]
         templates: Option<String>,
         /// Print every disagreeing (task, action).
         #[arg(long)]
@@ -56,8 +57,8 @@ enum Cmd {
         /// adapter where no GPU is present) or tch.
         #[arg(long, default_value = "cpu")]
         device: DeviceSpec,
-        /// Tolerance (1e-4 on the CPU; GPU kernels sum in other orders).
-        #[arg(long, default_value_t = 1e-4)]
+        /// Tolerance (1e-4 on the CPU; GPU kernels sum in other orders), in (0, 1].
+        #[arg(long, default_value_t = 1e-4, value_parser = positive_f32::<1>)]
         tolerance: f32,
         /// Check one training step's gradients and BatchNorm statistics (grads.safetensors).
         #[arg(long, conflicts_with = "steps")]
@@ -69,26 +70,31 @@ enum Cmd {
     /// Plan with the model (SimB: Target State and Hitting; PHYRE: AUCCESS of the classifier's
     /// ranking).
     Plan {
-        /// simb or phyre (any PHYRE weights with a success classifier).
-        #[arg(long, default_value = "simb")]
+        /// simb or phyre (any PHYRE weights with a success classifier; an official state dict
+        /// without rpin's config is read as this configuration).
+        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
         config: String,
+        /// rpin or official weights (.safetensors or .pth).
         #[arg(long)]
         weights: PathBuf,
-        /// SimB tasks per table row; PHYRE fold-0 test tasks (spread evenly over the 500).
-        #[arg(long, default_value_t = 20)]
+        /// SimB tasks per table row; PHYRE fold-0 test tasks (spread evenly over the 500), 1 to
+        /// 1000.
+        #[arg(long, default_value_t = 20, value_parser = usize_in::<1, 1000>)]
         tasks: usize,
         #[arg(long, default_value_t = 4000)]
         seed: u64,
         /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-        #[arg(long, default_value = "ball_within_template")]
+        #[arg(long, default_value = "ball_within_template", value_parser = PossibleValuesParser::new(SETUPS))]
         setup: String,
-        /// PHYRE: candidate actions ranked per task (the first valid ones of PHYRE's 10k).
-        #[arg(long, default_value_t = 200)]
+        /// PHYRE: candidate actions ranked per task (the first valid ones of PHYRE's 10k), 1 to
+        /// 10000.
+        #[arg(long, default_value_t = 200, value_parser = usize_in::<1, 10000>)]
         candidates: usize,
-        /// PHYRE: simulator attempts per task (AUCCESS uses 100).
-        #[arg(long, default_value_t = 100)]
+        /// PHYRE: simulator attempts per task (AUCCESS uses 100), 1 to 10000.
+        #[arg(long, default_value_t = 100, value_parser = usize_in::<1, 10000>)]
         attempts: usize,
-        #[arg(long, default_value_t = 50)]
+        /// Samples per forward pass, 1 to 1024.
+        #[arg(long, default_value_t = 50, value_parser = usize_in::<1, 1024>)]
         batch: usize,
         /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
         #[arg(long, default_value = "cpu")]
@@ -97,30 +103,32 @@ enum Cmd {
     /// The paper's prediction tables for trained weights.
     Eval {
         /// simb (Table 1 on SimB, Table 3 on SimB-5) or phyre (Table 2 on PHYRE-W or -C).
-        #[arg(long, default_value = "simb")]
+        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
         config: String,
         /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-        #[arg(long, default_value = "ball_within_template")]
+        #[arg(long, default_value = "ball_within_template", value_parser = PossibleValuesParser::new(SETUPS))]
         setup: String,
         /// PHYRE: fold-0 test tasks simulated (0: all 500).
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = 100, value_parser = usize_in::<0, 500>)]
         tasks: usize,
         /// PHYRE: where the simulated test samples are cached.
         #[arg(long, default_value = "runs/data")]
         cache: PathBuf,
+        /// rpin or official weights (.safetensors or .pth).
         #[arg(long)]
         weights: PathBuf,
-        /// Test videos (the paper protocol uses 1,000).
-        #[arg(long, default_value_t = 1000)]
+        /// Test videos (the paper protocol uses 1,000), 1 to 100000.
+        #[arg(long, default_value_t = 1000, value_parser = usize_in::<1, 100000>)]
         videos: usize,
-        /// Windows per test video.
-        #[arg(long, default_value_t = 1)]
+        /// Windows per test video, 1 to 100.
+        #[arg(long, default_value_t = 1, value_parser = usize_in::<1, 100>)]
         per_video: usize,
-        #[arg(long, default_value_t = 50)]
+        /// Samples per forward pass, 1 to 1024.
+        #[arg(long, default_value_t = 50, value_parser = usize_in::<1, 1024>)]
         batch: usize,
         /// SimB: T of the [0, T] and [T, 2T] columns (the paper's 20, whatever horizon the
-        /// weights were trained with).
-        #[arg(long, default_value_t = 20)]
+        /// weights were trained with), 1 to 1000.
+        #[arg(long, default_value_t = 20, value_parser = usize_in::<1, 1000>)]
         horizon: usize,
         /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
         #[arg(long, default_value = "cpu")]
@@ -131,10 +139,10 @@ enum Cmd {
 #[derive(Args)]
 struct TableArgs {
     /// Number of balls (radius 2 each).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 3, value_parser = usize_in::<1, 64>)]
     balls: usize,
-    /// Frames per video (frame 0 included).
-    #[arg(long, default_value_t = 100)]
+    /// Frames per video (frame 0 included), 1 to 10000.
+    #[arg(long, default_value_t = 100, value_parser = usize_in::<1, 10000>)]
     frames: usize,
 }
 
@@ -150,7 +158,8 @@ impl TableArgs {
 enum SimCmd {
     /// SimB billiard videos as JSON (positions and velocities per frame and ball).
     Simb {
-        #[arg(long)]
+        /// 1 to 100000 (about 12 kB of JSON each at the default size).
+        #[arg(long, value_parser = usize_in::<1, 100000>)]
         videos: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -167,12 +176,12 @@ enum RenderCmd {
     Simb {
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, value_parser = usize_in::<0, 10000>)]
         frame: usize,
         #[arg(long)]
         out: PathBuf,
-        /// Render at this many times the table resolution.
-        #[arg(long, default_value_t = 1)]
+        /// Render at this many times the table resolution, 1 to 64.
+        #[arg(long, default_value_t = 1, value_parser = usize_in::<1, 64>)]
         scale: usize,
         #[command(flatten)]
         table: TableArgs,
@@ -185,7 +194,7 @@ enum RenderCmd {
         #[arg(long, allow_hyphen_values = true)]
         action: Option<String>,
         /// Frame at 1 fps (frame k is the state after 60k+1 steps); omit for the initial scene.
-        #[arg(long)]
+        #[arg(long, value_parser = usize_in::<0, 1000>)]
         frame: Option<usize>,
         #[arg(long)]
         out: PathBuf,
@@ -201,7 +210,7 @@ enum BenchCmd {
     },
     /// Batch-1 prediction timings for SimB (k=4, T=20) and PHYRE (k=1, T=10).
     Model {
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = usize_in::<1, 10000>)]
         reps: usize,
         /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
         #[arg(long, default_value = "cpu")]
@@ -209,11 +218,13 @@ enum BenchCmd {
     },
     /// Training samples per second, with the time per phase.
     Train {
-        #[arg(long, default_value = "simb")]
+        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
         config: String,
-        #[arg(long, default_value_t = 32)]
+        /// 1 to 1024.
+        #[arg(long, default_value_t = 32, value_parser = usize_in::<1, 1024>)]
         batch: usize,
-        #[arg(long, default_value_t = 5)]
+        /// 1 to 10000.
+        #[arg(long, default_value_t = 5, value_parser = u64_in::<1, 10000>)]
         steps: u64,
         /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
         #[arg(long, default_value = "cpu")]
@@ -226,20 +237,18 @@ enum ModelCmd {
     /// Parameter counts of a configuration.
     Info {
         /// simb, phyre, phyre-plan, simb-small or phyre-small.
-        #[arg(long, default_value = "simb")]
+        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
         config: String,
     },
-    /// Turn a training checkpoint into a weights file (config stored inside).
+    /// Turn a training checkpoint into a weights file (config stored inside). Given an rpin
+    /// weights file instead, rewrites it in the current format (with the checksum of its
+    /// tensor data), tensor values unchanged.
     Export {
         #[arg(long)]
         checkpoint: PathBuf,
         #[arg(long)]
         out: PathBuf,
     },
-}
-
-fn io_err(path: &Path, e: impl std::fmt::Display) -> String {
-    format!("{}: {e}", path.display())
 }
 
 fn preset(name: &str) -> Result<RpinConfig, String> {
@@ -256,9 +265,9 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }) => {
             let cfg = table.config();
             cfg.validate().map_err(|e| e.to_string())?;
-            let file = File::create(&out).map_err(|e| io_err(&out, e))?;
-            write_dataset_json(BufWriter::new(file), &cfg, videos, seed)
-                .map_err(|e| e.to_string())?;
+            rpin::io::write_with(&out, |w| {
+                write_dataset_json(w, &cfg, videos, seed).map_err(|e| e.to_string())
+            })?;
         }
         Cmd::Render(RenderCmd::Simb {
             seed,
@@ -269,7 +278,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }) => {
             let img = render_simb_video_frame(&table.config(), seed, frame, scale)
                 .map_err(|e| e.to_string())?;
-            save_png(&out, &img.data, img.width, img.height)?;
+            write_png(&out, &img.data, img.width, img.height)?;
         }
         Cmd::Render(RenderCmd::Phyre {
             task,
@@ -277,13 +286,10 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             frame,
             out,
         }) => {
-            rpin::render::phyre::cli_render(
-                &task,
-                action.as_deref(),
-                frame,
-                &out.to_string_lossy(),
-            )
-            .map_err(|e| e.to_string())?;
+            let rgb = rpin::render::phyre::cli_frame(&task, action.as_deref(), frame)
+                .map_err(|e| e.to_string())?;
+            let side = rpin::sim::phyre::SCENE_SIZE as u32;
+            write_png(&out, &rgb, side, side)?;
         }
         Cmd::PhyreAgree {
             labels,
@@ -291,19 +297,23 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             verbose,
         } => {
             use rpin::sim::phyre;
-            let text = std::fs::read_to_string(&labels).map_err(|e| io_err(&labels, e))?;
-            let mut l = phyre::parse_labels(&text).map_err(|e| e.to_string())?;
-            if let Some(sel) = templates {
-                let even = match sel.as_str() {
-                    "even" => true,
-                    "odd" => false,
-                    _ => return Err("--templates wants even or odd".into()),
-                };
+            let bytes = rpin::io::read(&labels)?;
+            let mut l = phyre::parse_labels(&String::from_utf8_lossy(&bytes))
+                .map_err(|e| io_err(&labels, e))?;
+            if let Some(sel) = &templates {
+                let even = sel == "even";
                 l.tasks.retain(|id, _| {
                     id.get(..5)
                         .and_then(|t| t.parse::<u32>().ok())
                         .is_some_and(|t| t.is_multiple_of(2) == even)
                 });
+            }
+            if l.tasks.values().all(|v| v.is_empty()) {
+                return Err(format!(
+                    "{}: no labelled actions{}: nothing to compare",
+                    labels.display(),
+                    templates.map_or(String::new(), |t| format!(" in {t} templates"))
+                ));
             }
             let tasks = phyre::load_tasks().map_err(|e| e.to_string())?;
             let res = phyre::agree_all(tasks, &l, &phyre::SimParams::default())
@@ -330,7 +340,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         Cmd::Bench(BenchCmd::Model { reps, device }) => {
             let device = rpin::device::open(device)?;
             for (name, steps) in [("simb", 20), ("phyre", 10)] {
-                let t = rpin::bench::model_times(&preset(name)?, steps, reps.max(1), &device)?;
+                let t = rpin::bench::model_times(&preset(name)?, steps, reps, &device)?;
                 println!(
                     "{name}: backbone_ms {:.2} rollout_step_ms {:.2} rollout_ms {:.2} (T={steps}, batch 1)",
                     t.backbone_ms, t.step_ms, t.rollout_ms
@@ -343,9 +353,6 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             steps,
             device,
         }) => {
-            if batch == 0 || steps == 0 {
-                return Err("--batch and --steps must be positive".into());
-            }
             let device = rpin::device::open(device)?;
             let t = rpin::bench::train_times(&preset(&config)?, batch, steps, &device)?;
             println!(
@@ -378,13 +385,10 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             device,
         } => {
             let device = rpin::device::open(device)?;
-            if videos == 0 || per_video == 0 || batch == 0 || horizon == 0 {
-                return Err("--videos, --per-video, --batch and --horizon must be positive".into());
-            }
             if config.starts_with("phyre") {
                 print!(
                     "{}",
-                    eval_phyre(&weights, &setup, tasks, &cache, batch, &device)?
+                    eval_phyre(&config, &weights, &setup, tasks, &cache, batch, &device)?
                 );
                 return Ok(ExitCode::SUCCESS);
             }
@@ -409,23 +413,15 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             device,
         } => {
             let device = rpin::device::open(device)?;
-            if tasks == 0 {
-                return Err("--tasks must be positive".into());
-            }
             if config.starts_with("phyre") {
-                if candidates == 0 || attempts == 0 || batch == 0 {
-                    return Err("--candidates, --attempts and --batch must be positive".into());
-                }
                 print!(
                     "{}",
                     plan_phyre(
-                        &weights, &setup, tasks, candidates, attempts, batch, seed, &device
+                        &config, &weights, &setup, tasks, candidates, attempts, batch, seed,
+                        &device
                     )?
                 );
                 return Ok(ExitCode::SUCCESS);
-            }
-            if !config.starts_with("simb") {
-                return Err(format!("plan --config {config}: expected simb or phyre"));
             }
             let model = load_weights(&weights, &preset(&config)?, &device)?;
             print!(
@@ -440,11 +436,6 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             grads,
             steps,
         } => {
-            if !(tolerance.is_finite() && tolerance > 0.0) {
-                return Err(format!(
-                    "--tolerance must be a positive number, got {tolerance}"
-                ));
-            }
             let device = rpin::device::open(device)?;
             let r = if grads {
                 rpin::parity::run_grads(&dir, &device)?
@@ -470,15 +461,17 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
 }
 
 fn load_weights(path: &Path, expect: &RpinConfig, device: &Device) -> Result<Rpin, String> {
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    rpin::model::weights::load_bytes(&bytes, Some(expect), device).map_err(|e| io_err(path, e))
+    rpin::model::weights::load_file(path, Some(expect), device).map_err(|e| io_err(path, e))
 }
 
-/// PHYRE weights of any size: the file's own config decides, and it must be a PHYRE model.
-fn load_phyre_weights(path: &Path, device: &Device) -> Result<Rpin, String> {
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    let model =
-        rpin::model::weights::load_bytes(&bytes, None, device).map_err(|e| io_err(path, e))?;
+/// PHYRE weights of any size: an rpin file's own config decides, and it must be a PHYRE model;
+/// an official state dict is read as `config`.
+fn load_phyre_weights(path: &Path, config: &str, device: &Device) -> Result<Rpin, String> {
+    let (tensors, meta) = rpin::model::weights::read_file(path).map_err(|e| io_err(path, e))?;
+    let fallback = preset(config)?;
+    let expect = (!meta.contains_key(rpin::model::weights::FORMAT_KEY)).then_some(&fallback);
+    let model = rpin::model::weights::from_tensors(tensors, &meta, expect, device)
+        .map_err(|e| io_err(path, e))?;
     if !model.cfg.is_phyre() {
         return Err(format!(
             "{}: holds a '{}' model, not a PHYRE one",
@@ -490,6 +483,7 @@ fn load_phyre_weights(path: &Path, device: &Device) -> Result<Rpin, String> {
 }
 
 fn eval_phyre(
+    config: &str,
     weights: &Path,
     setup: &str,
     tasks: usize,
@@ -498,7 +492,7 @@ fn eval_phyre(
     device: &Device,
 ) -> Result<String, String> {
     use rpin::data::phyre::{GenSettings, PhyreSet};
-    let model = load_phyre_weights(weights, device)?;
+    let model = load_phyre_weights(weights, config, device)?;
     // The paper's protocol: T = 5 seconds in training, errors on [0, T] and [T, 2T].
     let t = 5;
     let mut g = GenSettings::new(setup, "test", 2 * t + 1);
@@ -511,6 +505,9 @@ fn eval_phyre(
     .map_err(|e| e.to_string())?;
     eprintln!();
     let total = set.samples.len();
+    if total == 0 {
+        return Err(format!("{}: no test samples to evaluate", path.display()));
+    }
     let rows = rpin::eval::phyre::rows(&model, &set, 2 * t, batch, device, |d| {
         eprint!("\rpredicting: {d}/{total} samples")
     })?;
@@ -532,6 +529,7 @@ fn eval_phyre(
 
 #[allow(clippy::too_many_arguments)]
 fn plan_phyre(
+    config: &str,
     weights: &Path,
     setup: &str,
     tasks: usize,
@@ -541,7 +539,7 @@ fn plan_phyre(
     seed: u64,
     device: &Device,
 ) -> Result<String, String> {
-    let model = load_phyre_weights(weights, device)?;
+    let model = load_phyre_weights(weights, config, device)?;
     let test = rpin::sim::phyre::fold0(setup)
         .map_err(|e| e.to_string())?
         .test;
@@ -587,11 +585,6 @@ fn eval_simb(
 ) -> Result<String, String> {
     use rpin::data::simb::{SimbSet, TEST5_SEED, TEST_SEED};
     use rpin::eval::simb::{baselines, model_row, table, table_avg, test_windows};
-    if !config.starts_with("simb") {
-        return Err(format!(
-            "eval --config {config}: only SimB tables are available in this build"
-        ));
-    }
     let model = load_weights(weights, &preset(config)?, device)?;
     let k = model.cfg.input_size;
     let mut out = String::new();
@@ -599,6 +592,13 @@ fn eval_simb(
         let set = SimbSet::generate(&SimbConfig::with_balls(balls), videos, seed)
             .map_err(|e| e.to_string())?;
         let windows = test_windows(&set, k, 2 * t, per_video);
+        if windows.is_empty() {
+            return Err(format!(
+                "no SimB-{balls} test window of {k} input and {} predicted frames fits a {}-frame video (lower --horizon)",
+                2 * t,
+                set.cfg.frames
+            ));
+        }
         let mut rows = vec![model_row(
             &model,
             &set,
@@ -623,18 +623,6 @@ fn eval_simb(
         out += "\n";
     }
     Ok(out)
-}
-
-fn save_png(out: &Path, data: &[u8], w: u32, h: u32) -> Result<(), String> {
-    image::save_buffer_with_format(
-        out,
-        data,
-        w,
-        h,
-        image::ExtendedColorType::Rgb8,
-        image::ImageFormat::Png,
-    )
-    .map_err(|e| io_err(out, e))
 }
 
 fn main() -> ExitCode {

@@ -5,7 +5,9 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use clap::builder::PossibleValuesParser;
 use clap::Parser;
+use rpin::cli::{non_negative, non_negative_f32, positive, u64_in, usize_in, CONFIGS, SETUPS};
 use rpin::device::{DeviceList, DeviceSpec};
 use rpin::model::RpinConfig;
 use rpin::train::{RunSettings, Trainer};
@@ -17,53 +19,56 @@ use rpin::train::{RunSettings, Trainer};
 )]
 struct Args {
     /// simb, simb-small, phyre, phyre-plan or phyre-small.
-    #[arg(long, default_value = "simb")]
+    #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
     config: String,
-    /// Optimiser steps. The schedule (warmup, cosine decay, discount tau) spans them unless
-    /// --max-iters is given.
-    #[arg(long, default_value_t = 100_000)]
+    /// Optimiser steps, 1 to 10^8. The schedule (warmup, cosine decay, discount tau) spans them
+    /// unless --max-iters is given.
+    #[arg(long, default_value_t = 100_000, value_parser = u64_in::<1, 100_000_000>)]
     steps: u64,
-    /// Batch size (official: 200 for SimB, 40 for PHYRE).
-    #[arg(long)]
+    /// Batch size, 1 to 1024 (official: 200 for SimB, 40 for PHYRE).
+    #[arg(long, value_parser = usize_in::<1, 1024>)]
     batch: Option<usize>,
-    /// Base learning rate (official: 1e-3 SimB, 2e-4 PHYRE).
-    #[arg(long)]
+    /// Base learning rate, in (0, 1] (official: 1e-3 SimB, 2e-4 PHYRE).
+    #[arg(long, value_parser = positive::<1>)]
     lr: Option<f64>,
-    #[arg(long)]
+    /// L2 weight decay, in [0, 1].
+    #[arg(long, value_parser = non_negative::<1>)]
     weight_decay: Option<f64>,
     /// Warmup length in samples (official 40,000).
-    #[arg(long)]
+    #[arg(long, value_parser = u64_in::<0, 1_000_000_000_000>)]
     warmup: Option<u64>,
     /// Schedule length in samples (default: steps x batch).
-    #[arg(long)]
+    #[arg(long, value_parser = u64_in::<1, 1_000_000_000_000>)]
     max_iters: Option<u64>,
-    /// Weight of the success classifier's loss (official 0.02 for phyre-plan).
-    #[arg(long)]
+    /// Weight of the success classifier's loss, in [0, 1000] (official 0.02 for phyre-plan).
+    #[arg(long, value_parser = non_negative_f32::<1000>)]
     seq_cls_loss_weight: Option<f32>,
-    /// Weight of the mask loss (official 0.003 for PHYRE).
-    #[arg(long)]
+    /// Weight of the mask loss, in [0, 1000] (official 0.003 for PHYRE).
+    #[arg(long, value_parser = non_negative_f32::<1000>)]
     mask_loss_weight: Option<f32>,
-    /// Final-step weight of the discounted position loss at the schedule's start (official
-    /// 0.01); 1 weights every step equally from the start, as at the end of a full schedule.
-    #[arg(long)]
+    /// Final-step weight of the discounted position loss at the schedule's start, in (0, 1]
+    /// (official 0.01); 1 weights every step equally from the start, as at the end of a full
+    /// schedule.
+    #[arg(long, value_parser = positive::<1>)]
     discount_tau: Option<f64>,
-    /// Rollout length in training (official 20 SimB, 5 PHYRE).
-    #[arg(long)]
+    /// Rollout length in training, 1 to 100 (official 20 SimB, 5 PHYRE).
+    #[arg(long, value_parser = usize_in::<1, 100>)]
     pred_size_train: Option<usize>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// SimB: training videos. PHYRE: fold-0 train tasks used (0: all 1600).
-    #[arg(long)]
+    /// SimB: training videos (up to 100000). PHYRE: fold-0 train tasks used (0: all 1600).
+    #[arg(long, value_parser = usize_in::<0, 100_000>)]
     train_videos: Option<usize>,
-    /// SimB: validation videos. PHYRE: fold-0 dev tasks used (0: all 400).
-    #[arg(long)]
+    /// SimB: validation videos (up to 100000). PHYRE: fold-0 dev tasks used (0: all 400).
+    #[arg(long, value_parser = usize_in::<0, 100_000>)]
     val_videos: Option<usize>,
     /// PHYRE evaluation setup: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-    #[arg(long, default_value = "ball_within_template")]
+    #[arg(long, default_value = "ball_within_template", value_parser = PossibleValuesParser::new(SETUPS))]
     setup: String,
     #[arg(long, default_value = "runs/default")]
     out: PathBuf,
-    /// Start from these weights (an rpin or official weights file) instead of random ones.
+    /// Start from these weights (rpin or official, .safetensors or .pth) instead of random
+    /// ones.
     #[arg(long)]
     init: Option<PathBuf>,
     /// Continue from OUT/checkpoint.safetensors.
@@ -73,24 +78,26 @@ struct Args {
     /// OUT.old-<unix time> (nothing is deleted).
     #[arg(long, conflicts_with = "resume")]
     force: bool,
-    /// Seconds between checkpoints.
-    #[arg(long, default_value_t = 120.0)]
+    /// Seconds between checkpoints, in [0, 86400].
+    #[arg(long, default_value_t = 120.0, value_parser = non_negative::<86400>)]
     checkpoint_secs: f64,
-    #[arg(long, default_value_t = 10)]
+    /// Steps between training log records, 1 to 10^8.
+    #[arg(long, default_value_t = 10, value_parser = u64_in::<1, 100_000_000>)]
     log_every: u64,
     /// Steps between validations (0: only at the end).
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = 500, value_parser = u64_in::<0, 100_000_000>)]
     eval_every: u64,
-    /// Threads for the CPU backend (default: all cores).
-    #[arg(long)]
+    /// Threads for the CPU backend, 1 to 1024 (default: all cores).
+    #[arg(long, value_parser = usize_in::<1, 1024>)]
     threads: Option<usize>,
     #[arg(long)]
     no_progress: bool,
     /// Stop after this step, saving a checkpoint as Ctrl-C does (the schedule is unchanged).
-    #[arg(long)]
+    #[arg(long, value_parser = u64_in::<0, 100_000_000>)]
     stop_after: Option<u64>,
-    /// Stop after this many minutes of training, saving a checkpoint as Ctrl-C does.
-    #[arg(long)]
+    /// Stop after this many minutes of training (up to 10^6), saving a checkpoint as Ctrl-C
+    /// does.
+    #[arg(long, value_parser = positive::<1_000_000>)]
     minutes: Option<f64>,
     /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
     #[arg(long, default_value = "cpu", conflicts_with = "devices")]
@@ -147,10 +154,6 @@ fn main() -> ExitCode {
         model.loss.mask_loss_weight = v;
     }
     if let Some(v) = a.discount_tau {
-        if !(v > 0.0 && v <= 1.0) {
-            eprintln!("train: error: --discount-tau must be in (0, 1]");
-            return ExitCode::from(2);
-        }
         model.loss.discount_tau = v;
     }
     if let Some(v) = a.pred_size_train {
@@ -158,10 +161,6 @@ fn main() -> ExitCode {
     }
     let phyre = model.is_phyre();
     let batch = model.solver.batch_size;
-    if batch == 0 || a.steps == 0 {
-        eprintln!("train: error: --batch and --steps must be positive");
-        return ExitCode::from(2);
-    }
     model.solver.max_iters = a.max_iters.unwrap_or(a.steps * batch as u64);
     let settings = RunSettings {
         model,
@@ -177,11 +176,25 @@ fn main() -> ExitCode {
         },
         init: a.init.clone(),
     };
-    if let Some(m) = a.minutes {
-        if !(m.is_finite() && m > 0.0) {
-            eprintln!("train: error: --minutes must be a positive number");
-            return ExitCode::from(2);
+    let fail = |e: String| {
+        eprintln!("train: error: {e}");
+        ExitCode::from(2)
+    };
+    // A device that is not there is bad input: refused before any data or file is made.
+    let devices = a.devices.clone().map_or_else(|| vec![a.device], |d| d.0);
+    for d in &devices {
+        if let Err(e) = rpin::device::open(*d) {
+            return fail(e);
         }
+    }
+    if batch < devices.len() {
+        return fail(format!(
+            "a batch of {batch} cannot be split over {} devices",
+            devices.len()
+        ));
+    }
+    if !phyre && (settings.train_videos == 0 || settings.val_videos == 0) {
+        return fail("--train-videos and --val-videos must be positive for SimB".into());
     }
     // A new run never writes over an old one.
     let holds_run = ["checkpoint.safetensors", "log.jsonl", "model.safetensors"]
@@ -189,40 +202,24 @@ fn main() -> ExitCode {
         .any(|f| a.out.join(f).exists());
     if holds_run && !a.resume {
         if !a.force {
-            eprintln!(
-                "train: error: {} holds a run; pass --resume to continue it or --force to move it aside",
+            return fail(format!(
+                "{} holds a run; pass --resume to continue it or --force to move it aside",
                 a.out.display()
-            );
-            return ExitCode::from(2);
+            ));
         }
+    }
+    if let Err(e) = rpin::train::checkpoint::preflight(&settings, &a.out, a.resume) {
+        return fail(e);
+    }
+    if holds_run && !a.resume {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());
         let aside = PathBuf::from(format!("{}.old-{secs}", a.out.display()));
         if let Err(e) = std::fs::rename(&a.out, &aside) {
-            eprintln!("train: error: moving {} aside: {e}", a.out.display());
-            return ExitCode::from(2);
+            return fail(format!("moving {} aside: {e}", a.out.display()));
         }
         eprintln!("moved the old run to {}", aside.display());
-    }
-    // A device that is not there is bad input: refused before any data or file is made.
-    let devices = a.devices.clone().map_or_else(|| vec![a.device], |d| d.0);
-    for d in &devices {
-        if let Err(e) = rpin::device::open(*d) {
-            eprintln!("train: error: {e}");
-            return ExitCode::from(2);
-        }
-    }
-    if batch < devices.len() {
-        eprintln!(
-            "train: error: a batch of {batch} cannot be split over {} devices",
-            devices.len()
-        );
-        return ExitCode::from(2);
-    }
-    if !phyre && (settings.train_videos == 0 || settings.val_videos == 0) {
-        eprintln!("train: error: --train-videos and --val-videos must be positive for SimB");
-        return ExitCode::from(2);
     }
     let stop = Arc::new(AtomicBool::new(false));
     {
@@ -236,7 +233,7 @@ fn main() -> ExitCode {
         settings,
         out: a.out.clone(),
         checkpoint_secs: a.checkpoint_secs,
-        log_every: a.log_every.max(1),
+        log_every: a.log_every,
         eval_every: a.eval_every,
         progress: !a.no_progress,
         devices,
@@ -252,6 +249,7 @@ fn main() -> ExitCode {
                 ExitCode::SUCCESS
             }
         }
+        // Bad input was refused above with exit 2; this is a failure during the run.
         Err(e) => {
             eprintln!("train: error: {e}");
             ExitCode::from(1)

@@ -176,12 +176,6 @@ pub fn task_samples(s: &GenSettings, task_index: usize) -> Result<Vec<PhyreSampl
 const MAGIC: &[u8; 8] = b"RPINPHY1";
 const END: u32 = u32::MAX;
 
-fn fnv(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
-}
-
 fn encode_block(task: usize, samples: &[PhyreSample]) -> Vec<u8> {
     let mut p = Vec::new();
     for x in samples {
@@ -203,7 +197,7 @@ fn encode_block(task: usize, samples: &[PhyreSample]) -> Vec<u8> {
     out.extend((task as u32).to_le_bytes());
     out.extend((samples.len() as u32).to_le_bytes());
     out.extend((p.len() as u32).to_le_bytes());
-    out.extend(fnv(&p).to_le_bytes());
+    out.extend(crate::hash::fnv1a64(&p).to_le_bytes());
     out.extend(p);
     out
 }
@@ -307,7 +301,7 @@ fn parse(bytes: &[u8]) -> Parsed {
         let Some(payload) = r.take(len as usize) else {
             break;
         };
-        if fnv(payload) != sum {
+        if crate::hash::fnv1a64(payload) != sum {
             break;
         }
         let Some(samples) = decode_payload(task as usize, n as usize, payload) else {

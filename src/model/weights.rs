@@ -74,18 +74,90 @@ fn not_float(name: &str, dtype: impl fmt::Debug) -> WeightsError {
     ))
 }
 
+/// Metadata key of the checksum that rpin's files carry: FNV-1a over every tensor (name,
+/// dtype, shape, bytes, in name order) and every other metadata entry.
+pub const CHECKSUM_KEY: &str = "rpin_checksum";
+
+fn checksum<'a>(
+    tensors: impl IntoIterator<Item = (&'a str, String, &'a [usize], &'a [u8])>,
+    meta: &BTreeMap<String, String>,
+) -> String {
+    let mut h = crate::hash::Fnv64::new();
+    let mut field = |b: &[u8]| {
+        h.update(&(b.len() as u64).to_le_bytes());
+        h.update(b);
+    };
+    let mut tensors: Vec<_> = tensors.into_iter().collect();
+    tensors.sort_by(|a, b| a.0.cmp(b.0));
+    for (name, dtype, shape, data) in tensors {
+        field(name.as_bytes());
+        field(dtype.as_bytes());
+        let dims: Vec<u8> = shape
+            .iter()
+            .flat_map(|d| (*d as u64).to_le_bytes())
+            .collect();
+        field(&dims);
+        field(data);
+    }
+    for (k, v) in meta.iter().filter(|(k, _)| k.as_str() != CHECKSUM_KEY) {
+        field(k.as_bytes());
+        field(v.as_bytes());
+    }
+    format!("fnv1a64:{:016x}", h.finish())
+}
+
 /// Reads a safetensors file into host tensors. Integer tensors (BatchNorm's
-/// `num_batches_tracked`) are skipped; float16, bfloat16 and float64 become f32.
+/// `num_batches_tracked`) are skipped; float16, bfloat16 and float64 become f32. An rpin file
+/// (weights or checkpoint) must carry its checksum and match it; other files (official state
+/// dicts) have none to check.
 pub fn read_safetensors(
     bytes: &[u8],
 ) -> Result<(TensorMap, BTreeMap<String, String>), WeightsError> {
+    read_checked(bytes, true)
+}
+
+/// [`read_safetensors`]; with `require` false an rpin file may lack its checksum (one that has
+/// it must still match).
+fn read_checked(
+    bytes: &[u8],
+    require: bool,
+) -> Result<(TensorMap, BTreeMap<String, String>), WeightsError> {
     use safetensors::{Dtype, SafeTensors};
-    let (_, meta) = SafeTensors::read_metadata(bytes)
+    let (_, header) = SafeTensors::read_metadata(bytes)
         .map_err(|e| WeightsError::Unreadable(format!("not a safetensors file ({e})")))?;
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| WeightsError::Unreadable(format!("corrupt safetensors file ({e})")))?;
+    let meta: BTreeMap<String, String> = header
+        .metadata()
+        .clone()
+        .unwrap_or_default()
+        .into_iter()
+        .collect();
+    let views = st.tensors();
+    let rpin_file = require && (meta.contains_key(FORMAT_KEY) || meta.contains_key("format"));
+    match meta.get(CHECKSUM_KEY) {
+        None if rpin_file => {
+            return Err(WeightsError::Unreadable(
+                "rpin file without its checksum (damaged, or written before rpin kept checksums; `rpin model export --checkpoint FILE --out NEW` rewrites a weights file)".into(),
+            ))
+        }
+        None => {}
+        Some(stored) => {
+            let actual = checksum(
+                views.iter().map(|(n, v)| {
+                    (n.as_str(), format!("{:?}", v.dtype()), v.shape(), v.data())
+                }),
+                &meta,
+            );
+            if *stored != actual {
+                return Err(WeightsError::Unreadable(format!(
+                    "checksum mismatch (stored {stored}, data gives {actual}): the file is corrupt"
+                )));
+            }
+        }
+    }
     let mut out = TensorMap::new();
-    for (name, view) in st.tensors() {
+    for (name, view) in views {
         let raw = view.data();
         let data: Vec<f32> = match view.dtype() {
             Dtype::F32 => f32s_le(raw),
@@ -109,8 +181,7 @@ pub fn read_safetensors(
             },
         );
     }
-    let meta = meta.metadata().clone().unwrap_or_default();
-    Ok((out, meta.into_iter().collect()))
+    Ok((out, meta))
 }
 
 /// Reads an official checkpoint (`torch.save({'arch', 'model': state_dict})`), stripping the
@@ -120,12 +191,7 @@ pub fn read_pth(path: &std::path::Path) -> Result<TensorMap, WeightsError> {
     use pytorch_reader::{DType, PytorchReader};
     let reader = PytorchReader::with_top_level_key(path, "model")
         .or_else(|_| PytorchReader::new(path))
-        .map_err(|e| {
-            WeightsError::Unreadable(format!(
-                "{}: not a PyTorch checkpoint ({e})",
-                path.display()
-            ))
-        })?;
+        .map_err(|e| WeightsError::Unreadable(format!("not a PyTorch checkpoint ({e})")))?;
     let mut out = TensorMap::new();
     for (name, t) in reader.tensors() {
         let name = name.strip_prefix("module.").unwrap_or(name).to_string();
@@ -134,7 +200,7 @@ pub fn read_pth(path: &std::path::Path) -> Result<TensorMap, WeightsError> {
         }
         let raw = t
             .read()
-            .map_err(|e| WeightsError::Unreadable(format!("{}: {e}", path.display())))?;
+            .map_err(|e| WeightsError::Unreadable(e.to_string()))?;
         let data = match t.dtype() {
             DType::F32 => raw
                 .chunks_exact(4)
@@ -154,23 +220,29 @@ pub fn read_pth(path: &std::path::Path) -> Result<TensorMap, WeightsError> {
     Ok(out)
 }
 
-/// Reads any supported weights file from disk: `.pth` (zip) or safetensors.
+/// Reads any supported weights file from disk: `.pth` (zip) or safetensors. Errors do not
+/// repeat the path: callers name it once.
 #[cfg(feature = "native")]
 pub fn read_file(
     path: &std::path::Path,
 ) -> Result<(TensorMap, BTreeMap<String, String>), WeightsError> {
-    let bytes = std::fs::read(path)
-        .map_err(|e| WeightsError::Unreadable(format!("{}: {e}", path.display())))?;
+    let bytes = std::fs::read(path).map_err(|e| WeightsError::Unreadable(e.to_string()))?;
     if bytes.starts_with(b"PK\x03\x04") || bytes.first() == Some(&0x80) {
         Ok((read_pth(path)?, BTreeMap::new()))
     } else {
-        read_safetensors(&bytes).map_err(|e| match e {
-            WeightsError::Unreadable(s) => {
-                WeightsError::Unreadable(format!("{}: {s}", path.display()))
-            }
-            other => other,
-        })
+        read_safetensors(&bytes)
     }
+}
+
+/// [`load_bytes`] for a file of any supported format (`.pth` or safetensors).
+#[cfg(feature = "native")]
+pub fn load_file(
+    path: &std::path::Path,
+    expect: Option<&RpinConfig>,
+    device: &Device,
+) -> Result<Rpin, WeightsError> {
+    let (tensors, meta) = read_file(path)?;
+    from_tensors(tensors, &meta, expect, device)
 }
 
 struct Loader<'a> {
@@ -385,10 +457,10 @@ pub const FORMAT_KEY: &str = "rpin_format";
 pub const FORMAT_VALUE: &str = "rpin-weights-v1";
 pub const CONFIG_KEY: &str = "rpin_config";
 
-/// Serialises named tensors as safetensors with the given metadata.
+/// Serialises named tensors as safetensors with the given metadata and their checksum.
 pub fn write_safetensors(
     tensors: &[(String, HostTensor)],
-    metadata: BTreeMap<String, String>,
+    mut metadata: BTreeMap<String, String>,
 ) -> Result<Vec<u8>, String> {
     use safetensors::tensor::{serialize, TensorView};
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
@@ -401,6 +473,13 @@ pub fn write_safetensors(
             )
         })
         .collect();
+    let sum = checksum(
+        bytes
+            .iter()
+            .map(|(n, b, s)| (n.as_str(), "F32".to_string(), s.as_slice(), b.as_slice())),
+        &metadata,
+    );
+    metadata.insert(CHECKSUM_KEY.into(), sum);
     let views = bytes
         .iter()
         .map(|(n, b, s)| {
@@ -421,6 +500,20 @@ pub fn save_bytes(model: &mut Rpin, extra: BTreeMap<String, String>) -> Result<V
         serde_json::to_string(&model.cfg).map_err(|e| e.to_string())?,
     );
     write_safetensors(&export(model), meta)
+}
+
+/// An rpin weights file rewritten in the current format, with its checksum; tensor values,
+/// names, shapes and metadata unchanged. `None` for any other file.
+pub fn rewrite(bytes: &[u8]) -> Result<Option<Vec<u8>>, WeightsError> {
+    let (tensors, meta) = read_checked(bytes, false)?;
+    if meta.get(FORMAT_KEY).map(String::as_str) != Some(FORMAT_VALUE) {
+        return Ok(None);
+    }
+    let mut tensors: Vec<(String, HostTensor)> = tensors.into_iter().collect();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
+    write_safetensors(&tensors, meta)
+        .map(Some)
+        .map_err(WeightsError::Unreadable)
 }
 
 /// The config stored in an rpin weights file.
@@ -445,7 +538,18 @@ pub fn load_bytes(
     device: &Device,
 ) -> Result<Rpin, WeightsError> {
     let (tensors, meta) = read_safetensors(bytes)?;
-    let cfg = match config_of(&meta) {
+    from_tensors(tensors, &meta, expect, device)
+}
+
+/// Builds a model from read tensors: rpin's stored config, or `expect` for an official state
+/// dict. With `expect`, a stored config must be that architecture.
+pub fn from_tensors(
+    tensors: TensorMap,
+    meta: &BTreeMap<String, String>,
+    expect: Option<&RpinConfig>,
+    device: &Device,
+) -> Result<Rpin, WeightsError> {
+    let cfg = match config_of(meta) {
         Ok(c) => c,
         Err(e) => match expect {
             Some(c) => {

@@ -1,5 +1,4 @@
-//! PHYRE scene rendering and RPIN's model inputs. Pure functions, no I/O
-//! (except [`cli_render`], behind the `native` feature).
+//! PHYRE scene rendering and RPIN's model inputs. Pure functions, no I/O.
 //!
 //! Row orders:
 //! * [`render_indices`] is PHYRE's raster: `[y][x]` colour indices, **row 0 =
@@ -468,14 +467,13 @@ pub fn featurize(bodies: &[Body]) -> Vec<[f32; 14]> {
         .collect()
 }
 
-/// `rpin render phyre`: simulate (if a frame is asked) and write an upright PNG.
-#[cfg(feature = "native")]
-pub fn cli_render(
+/// `rpin render phyre`: simulate (if a frame is asked) and render an upright
+/// `SCENE_SIZE` x `SCENE_SIZE` RGB frame.
+pub fn cli_frame(
     task_id: &str,
     action: Option<&str>,
     frame: Option<usize>,
-    out: &str,
-) -> Result<(), crate::sim::SimError> {
+) -> Result<Vec<u8>, crate::sim::SimError> {
     use crate::sim::phyre as ph;
     let tasks = ph::load_tasks()?;
     let task = tasks.get(task_id)?;
@@ -508,12 +506,7 @@ pub fn cli_render(
             o.posed_bodies(task, k)?
         }
     };
-    let rgb = render_scene(&bodies);
-    let img = image::RgbImage::from_raw(SCENE_SIZE as u32, SCENE_SIZE as u32, rgb)
-        .ok_or_else(|| crate::sim::SimError::BadArgument("image buffer".into()))?;
-    img.save(out)
-        .map_err(|e| crate::sim::SimError::BadArgument(format!("cannot write {out}: {e}")))?;
-    Ok(())
+    Ok(render_scene(&bodies))
 }
 
 /// Parse `"X,Y,R"` into an action; NaN/inf or malformed text is an error.

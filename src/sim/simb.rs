@@ -658,14 +658,8 @@ impl Table {
 
 /// FNV-1a (64 bit) over the shape and the f32 bits of every position and velocity.
 pub fn trajectory_hash(video: &SimbVideo) -> u64 {
-    const PRIME: u64 = 0x0000_0100_0000_01B3;
-    let mut h: u64 = 0xCBF2_9CE4_8422_2325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h ^= b as u64;
-            h = h.wrapping_mul(PRIME);
-        }
-    };
+    let mut h = crate::hash::Fnv64::new();
+    let mut eat = |bytes: &[u8]| h.update(bytes);
     for series in [&video.positions, &video.velocities] {
         eat(&(series.len() as u64).to_le_bytes());
         for frame in series.iter() {
@@ -676,7 +670,7 @@ pub fn trajectory_hash(video: &SimbVideo) -> u64 {
             }
         }
     }
-    h
+    h.finish()
 }
 
 /// Baseline predictor: every ball flies at constant velocity and reflects exactly off the table

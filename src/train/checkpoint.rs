@@ -9,6 +9,7 @@ use burn::tensor::Device;
 
 use super::optim::Adam;
 use super::RunSettings;
+use crate::io::{err, read, write_atomic};
 use crate::model::weights::{export, load_into, read_safetensors, write_safetensors};
 use crate::model::Rpin;
 
@@ -16,16 +17,6 @@ pub struct Loaded {
     pub step: u64,
     pub elapsed_secs: f64,
     pub settings: RunSettings,
-}
-
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
-    use std::io::Write;
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).map_err(|e| format!("{}: {e}", tmp.display()))?;
-    f.write_all(bytes)
-        .and_then(|_| f.sync_all())
-        .map_err(|e| format!("{}: {e}", tmp.display()))?;
-    std::fs::rename(&tmp, path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 pub fn save(
@@ -57,9 +48,8 @@ pub fn load(
     adam: &mut Adam,
     inner: &Device,
 ) -> Result<Loaded, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let (mut tensors, meta) =
-        read_safetensors(&bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+    let bytes = read(path)?;
+    let (mut tensors, meta) = read_safetensors(&bytes).map_err(|e| err(path, e))?;
     if meta.get("format").map(String::as_str) != Some("rpin-checkpoint-v1") {
         return Err(format!(
             "{} is not an rpin training checkpoint",
@@ -91,11 +81,21 @@ pub fn load(
 }
 
 /// Writes the weights of a training checkpoint as an rpin weights file, with the training
-/// budget in its metadata.
+/// budget in its metadata. An rpin weights file is rewritten in the current format instead
+/// (its tensors and metadata unchanged).
 pub fn export_weights(checkpoint: &Path, out: &Path) -> Result<String, String> {
-    let bytes = std::fs::read(checkpoint).map_err(|e| format!("{}: {e}", checkpoint.display()))?;
-    let (_, meta) =
-        read_safetensors(&bytes).map_err(|e| format!("{}: {e}", checkpoint.display()))?;
+    let bytes = read(checkpoint)?;
+    if let Some(rewritten) =
+        crate::model::weights::rewrite(&bytes).map_err(|e| err(checkpoint, e))?
+    {
+        write_atomic(out, &rewritten)?;
+        return Ok(format!(
+            "wrote {} (the weights of {}, with their checksum)",
+            out.display(),
+            checkpoint.display()
+        ));
+    }
+    let (_, meta) = read_safetensors(&bytes).map_err(|e| err(checkpoint, e))?;
     let settings: RunSettings = serde_json::from_str(
         meta.get("settings").map(String::as_str).unwrap_or(""),
     )
@@ -126,4 +126,62 @@ pub fn export_weights(checkpoint: &Path, out: &Path) -> Result<String, String> {
         c.step * settings.batch as u64,
         c.elapsed_secs
     ))
+}
+
+/// Checks a run's inputs before any data is made or any file is written, so bad input is an
+/// error up front: an `--out` that is not a folder, a `--resume` without a readable checkpoint
+/// of these settings, or `--init` weights that do not fit the model.
+pub fn preflight(settings: &RunSettings, out: &Path, resume: bool) -> Result<(), String> {
+    if out.exists() && !out.is_dir() {
+        return Err(err(out, "exists and is not a folder"));
+    }
+    let cfg = &settings.model;
+    if !cfg.is_phyre() {
+        let frames = crate::sim::simb::SimbConfig::with_balls(cfg.max_num_objs).frames;
+        if cfg.input_size + cfg.pred_size_train > frames {
+            return Err(format!(
+                "{} input and {} predicted frames do not fit a {frames}-frame SimB video (lower --pred-size-train)",
+                cfg.input_size, cfg.pred_size_train
+            ));
+        }
+    }
+    let inner = Device::flex();
+    let mut model = Rpin::new(&settings.model, 0, &inner)?;
+    if resume {
+        let path = out.join("checkpoint.safetensors");
+        if !path.exists() {
+            return Err(format!(
+                "--resume: {} holds no checkpoint.safetensors",
+                out.display()
+            ));
+        }
+        let mut adam = Adam::new(0.0);
+        let c = load(&path, &mut model, &mut adam, &inner)?;
+        if c.settings != *settings {
+            return Err(format!(
+                "{} was written by a run with other settings; start a new --out or pass the same flags",
+                path.display()
+            ));
+        }
+    } else if let Some(init) = &settings.init {
+        load_init(init, &mut model)?;
+    }
+    Ok(())
+}
+
+/// Loads `--init` weights (rpin or official, `.safetensors` or `.pth`) into `model`.
+pub fn load_init(init: &Path, model: &mut Rpin) -> Result<(), String> {
+    use crate::model::weights::{config_of, read_file, same_architecture};
+    let (tensors, meta) = read_file(init).map_err(|e| err(init, e))?;
+    if let Ok(c) = config_of(&meta) {
+        if !same_architecture(&c, &model.cfg) {
+            return Err(format!(
+                "{} holds a '{}' model, this run trains '{}'",
+                init.display(),
+                c.name,
+                model.cfg.name
+            ));
+        }
+    }
+    load_into(model, tensors).map_err(|e| err(init, e))
 }

@@ -6,7 +6,6 @@ pub mod parallel;
 pub mod plot;
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
@@ -350,41 +349,34 @@ impl Trainer {
         let ckpt_path = self.out.join("checkpoint.safetensors");
         let mut step = 0u64;
         let mut elapsed_before = 0.0f64;
+        let log_path = self.out.join("log.jsonl");
         if resume {
-            if ckpt_path.exists() {
-                let c = checkpoint::load(&ckpt_path, &mut model, &mut adam, &inner)?;
-                if c.settings != *s {
-                    return Err(format!(
-                        "{} was written by a run with other settings; start a new --out or pass the same flags",
-                        ckpt_path.display()
-                    ));
-                }
-                step = c.step;
-                elapsed_before = c.elapsed_secs;
-                eprintln!("resuming {} at step {step}", ckpt_path.display());
-            } else {
-                eprintln!(
-                    "no checkpoint in {}: starting from step 0",
+            if !ckpt_path.exists() {
+                return Err(format!(
+                    "--resume: {} holds no checkpoint.safetensors",
                     self.out.display()
-                );
+                ));
             }
-        }
-        if let (0, Some(init)) = (step, &s.init) {
-            let bytes = std::fs::read(init).map_err(|e| format!("{}: {e}", init.display()))?;
-            let (tensors, meta) = crate::model::weights::read_safetensors(&bytes)
-                .map_err(|e| format!("{}: {e}", init.display()))?;
-            if let Ok(c) = crate::model::weights::config_of(&meta) {
-                if !crate::model::weights::same_architecture(&c, cfg) {
-                    return Err(format!(
-                        "{} holds a '{}' model, this run trains '{}'",
-                        init.display(),
-                        c.name,
-                        cfg.name
-                    ));
-                }
+            let c = checkpoint::load(&ckpt_path, &mut model, &mut adam, &inner)?;
+            if c.settings != *s {
+                return Err(format!(
+                    "{} was written by a run with other settings; start a new --out or pass the same flags",
+                    ckpt_path.display()
+                ));
             }
-            crate::model::weights::load_into(&mut model, tensors)
-                .map_err(|e| format!("{}: {e}", init.display()))?;
+            step = c.step;
+            elapsed_before = c.elapsed_secs;
+            // Records past the checkpoint (logged before a kill) are logged again as the
+            // resumed run redoes their steps.
+            crate::io::LineLog::retain(&log_path, |l| {
+                serde_json::from_str::<serde_json::Value>(l)
+                    .ok()
+                    .and_then(|v| v["step"].as_u64())
+                    .is_some_and(|st| st <= step)
+            })?;
+            eprintln!("resuming {} at step {step}", ckpt_path.display());
+        } else if let Some(init) = &s.init {
+            checkpoint::load_init(init, &mut model)?;
             eprintln!("starting from the weights in {}", init.display());
         }
         parallel::broadcast(&mut model, &mut replicas);
@@ -408,11 +400,7 @@ impl Trainer {
             });
         }
 
-        let mut log = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(self.out.join("log.jsonl"))
-            .map_err(|e| e.to_string())?;
+        let mut log = crate::io::LineLog::open(&log_path)?;
         let bar = if self.progress {
             let b = indicatif::ProgressBar::new(s.steps);
             b.set_style(
@@ -504,7 +492,7 @@ impl Trainer {
             let rec = serde_json::json!({"kind": "train", "step": step, "samples": step * s.batch as u64,
                 "loss": l, "position": position, "lr": lr, "samples_per_s": sps, "secs": secs});
             if step.is_multiple_of(self.log_every) || step == s.steps {
-                writeln!(log, "{rec}").map_err(|e| e.to_string())?;
+                log.line(&rec)?;
                 unlogged = None;
             } else {
                 // Logged when the run stops before the next logged step.
@@ -515,7 +503,7 @@ impl Trainer {
                 rec["kind"] = "val".into();
                 rec["step"] = step.into();
                 rec["secs"] = secs.into();
-                writeln!(log, "{rec}").map_err(|e| e.to_string())?;
+                log.line(&rec)?;
                 if self.progress {
                     bar.println(format!("step {step}: {line}"));
                 } else {
@@ -528,7 +516,7 @@ impl Trainer {
             }
         }
         if let Some(rec) = unlogged {
-            writeln!(log, "{rec}").map_err(|e| e.to_string())?;
+            log.line(&rec)?;
         }
         let secs = elapsed_before + start.elapsed().as_secs_f64();
         save(&mut model, &adam, step, secs)?;
@@ -538,8 +526,8 @@ impl Trainer {
         meta.insert("samples".into(), (step * s.batch as u64).to_string());
         meta.insert("train_secs".into(), format!("{secs:.0}"));
         let bytes = crate::model::weights::save_bytes(&mut model, meta)?;
-        checkpoint::write_atomic(&self.out.join("model.safetensors"), &bytes)?;
-        if let Err(e) = plot::plot_log(&self.out.join("log.jsonl"), &self.out.join("curves.png")) {
+        crate::io::write_atomic(&self.out.join("model.safetensors"), &bytes)?;
+        if let Err(e) = plot::plot_log(&log_path, &self.out.join("curves.png")) {
             eprintln!("plot skipped: {e}");
         }
         Ok(step)

@@ -176,6 +176,39 @@ async function phyreChecks(context, name, r) {
   await page.close();
 }
 
+// Bad links: garbage, huge numbers, NaN, unknown tasks. Each opens a usable page that names what
+// it ignored; none is a fatal error.
+async function hashChecks(context, name, phyreOn) {
+  const cases = [
+    ["#mode=simb&balls=99999999999999999999&seed=NaN&steps=1e400&v=NaN,1", /balls=.*seed=NaN.*steps=.*v=NaN/],
+    ["#%%%garbage&&==&mode=%00", /garbage|mode=/],
+    ["#mode=simb&seed=-1&v=1e308,1e308", /seed=-1.*v=1e308/],
+  ];
+  if (phyreOn) {
+    cases.push(["#mode=phyre&task=99999:999", /no PHYRE task 99999:999/]);
+    cases.push(["#mode=phyre&task=00000:000&a=NaN,0.5,0.5", /a=NaN/]);
+    cases.push(["#mode=phyre&task=../../etc&a=2,2,2", /task=.*a=2,2,2/]);
+  }
+  for (const [hash, pattern] of cases) {
+    const p = await context.newPage();
+    const errors = watchConsole(p, `${name}/hash`);
+    await p.goto(`${server.url}?phyre_weights=weights/phyre-test.safetensors${hash}`);
+    const s = await waitReady(p);
+    if (/mode=phyre/.test(hash)) await p.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.ready, null, { timeout: 30000 });
+    await p.waitForFunction(() => window.rpinState.notice, null, { timeout: 10000 }).catch(() => {});
+    const notice = await p.evaluate(() => window.rpinState.notice || "");
+    const banner = (await p.isVisible("#error")) ? await p.textContent("#error-text") : "";
+    check(!s.error && pattern.test(notice) && banner === notice, `bad link ${hash.slice(0, 50)}: in-page message "${notice.slice(0, 80)}"`);
+    // Still usable: a new table draws and nothing failed.
+    if (!/mode=phyre/.test(hash)) {
+      await p.click("#new-table");
+      await p.waitForFunction(() => window.rpinState.scene && window.rpinState.phase === "aim", null, { timeout: 30000 });
+    }
+    check(!(await p.evaluate(() => window.rpinState.error)) && errors.length === 0, `bad link ${hash.slice(0, 50)}: page usable, no errors ${errors.join(" | ")}`);
+    await p.close();
+  }
+}
+
 async function run(name, flags, { expectBackend, benchN }) {
   log(`=== run '${name}' (${flags.join(" ")})`);
   const browser = await chromium.launch({ executablePath: chromiumPath, headless: true, args: [...BASE_FLAGS, ...flags] });
@@ -340,6 +373,7 @@ async function run(name, flags, { expectBackend, benchN }) {
       log(`forced WebGPU check took ${((Date.now() - tg) / 1000).toFixed(0)} s`);
     }
 
+    await hashChecks(context, name, phyreOn);
     if (phyreOn) await phyreChecks(context, name, r);
     else log(`${name}: this build has no PHYRE tab; PHYRE checks skipped`);
 

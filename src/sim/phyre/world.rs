@@ -812,13 +812,8 @@ pub fn simulate_bodies(
 /// FNV-1a hash of an outcome: status, steps and every recorded pose (bit
 /// patterns), for determinism checks.
 pub fn trajectory_hash(outcome: &Outcome) -> u64 {
-    let mut h: u64 = 0xcbf29ce484222325;
-    let mut eat = |bytes: &[u8]| {
-        for &b in bytes {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x100000001b3);
-        }
-    };
+    let mut h = crate::hash::Fnv64::new();
+    let mut eat = |bytes: &[u8]| h.update(bytes);
     eat(&[outcome.status.code() as u8]);
     eat(&(outcome.steps_simulated as u64).to_le_bytes());
     for f in &outcome.frames {
@@ -832,5 +827,5 @@ pub fn trajectory_hash(outcome: &Outcome) -> u64 {
     for &s in &outcome.solved_states {
         eat(&[s as u8]);
     }
-    h
+    h.finish()
 }

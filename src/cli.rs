@@ -1,0 +1,92 @@
+//! Argument parsers shared by `rpin` and `train`: every number is checked where it is parsed
+//! (range, finiteness), so bad input is one line and exit 2 before any work or write. The upper
+//! bounds keep a typo from asking for more memory or time than any machine here has.
+
+/// Model configurations (`RpinConfig::preset`).
+pub const CONFIGS: [&str; 5] = ["simb", "simb-small", "phyre", "phyre-plan", "phyre-small"];
+/// PHYRE evaluation setups of fold 0.
+pub const SETUPS: [&str; 2] = ["ball_within_template", "ball_cross_template"];
+
+fn int(s: &str) -> Result<u64, String> {
+    s.trim()
+        .parse::<u64>()
+        .map_err(|_| format!("'{s}' is not a whole number"))
+}
+
+/// An integer in `LO..=HI`.
+pub fn u64_in<const LO: u64, const HI: u64>(s: &str) -> Result<u64, String> {
+    let v = int(s)?;
+    if (LO..=HI).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside {LO}..={HI}"))
+    }
+}
+
+/// [`u64_in`] as a `usize`.
+pub fn usize_in<const LO: u64, const HI: u64>(s: &str) -> Result<usize, String> {
+    u64_in::<LO, HI>(s).and_then(|v| usize::try_from(v).map_err(|e| e.to_string()))
+}
+
+fn float(s: &str) -> Result<f64, String> {
+    let v = s
+        .trim()
+        .parse::<f64>()
+        .map_err(|_| format!("'{s}' is not a number"))?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(format!("{s} is not a finite number"))
+    }
+}
+
+/// A finite number in `(0, MAX]`.
+pub fn positive<const MAX: u64>(s: &str) -> Result<f64, String> {
+    let v = float(s)?;
+    if v > 0.0 && v <= MAX as f64 {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside (0, {MAX}]"))
+    }
+}
+
+/// A finite number in `[0, MAX]`.
+pub fn non_negative<const MAX: u64>(s: &str) -> Result<f64, String> {
+    let v = float(s)?;
+    if (0.0..=MAX as f64).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{v} is outside [0, {MAX}]"))
+    }
+}
+
+/// [`non_negative`] as an `f32`.
+pub fn non_negative_f32<const MAX: u64>(s: &str) -> Result<f32, String> {
+    non_negative::<MAX>(s).map(|v| v as f32)
+}
+
+/// [`positive`] as an `f32`.
+pub fn positive_f32<const MAX: u64>(s: &str) -> Result<f32, String> {
+    positive::<MAX>(s).map(|v| v as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn numbers_are_checked_where_parsed() {
+        assert_eq!(u64_in::<1, 10>("10"), Ok(10));
+        assert!(u64_in::<1, 10>("0").is_err());
+        assert!(u64_in::<1, 10>("11").is_err());
+        assert!(u64_in::<1, 10>("18446744073709551616").is_err());
+        assert!(u64_in::<1, 10>("-1").is_err());
+        assert_eq!(positive::<1>("1e-3"), Ok(1e-3));
+        for bad in ["NaN", "inf", "-inf", "0", "-1", "1.5", "x"] {
+            assert!(positive::<1>(bad).is_err(), "{bad}");
+        }
+        assert_eq!(non_negative::<1>("0"), Ok(0.0));
+        assert!(non_negative::<1>("NaN").is_err());
+        assert!(non_negative::<1>("-0.1").is_err());
+    }
+}
