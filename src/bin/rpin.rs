@@ -58,7 +58,7 @@ enum Cmd {
         #[arg(long, default_value = "cpu")]
         device: DeviceSpec,
         /// Tolerance (1e-4 on the CPU; GPU kernels sum in other orders), in (0, 1].
-        #[arg(long, default_value_t = 1e-4, value_parser = positive_f32::<1>)]
+        #[arg(long, default_value_t = 1e-4, value_parser = positive_f32::<1>, allow_negative_numbers = true)]
         tolerance: f32,
         /// Check one training step's gradients and BatchNorm statistics (grads.safetensors).
         #[arg(long, conflicts_with = "steps")]
@@ -205,7 +205,8 @@ enum RenderCmd {
 enum BenchCmd {
     /// Sandbox speed on one core: SimB videos/s and PHYRE actions/s.
     Sim {
-        #[arg(long, default_value_t = 3.0)]
+        /// Seconds per sandbox, in (0, 3600].
+        #[arg(long, default_value_t = 3.0, value_parser = rpin::cli::positive::<3600>, allow_negative_numbers = true)]
         secs: f64,
     },
     /// Batch-1 prediction timings for SimB (k=4, T=20) and PHYRE (k=1, T=10).
@@ -328,9 +329,6 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             println!("{}", phyre::report(&res));
         }
         Cmd::Bench(BenchCmd::Sim { secs }) => {
-            if !(secs.is_finite() && secs > 0.0 && secs <= 3600.0) {
-                return Err(format!("--secs must be in (0, 3600], got {secs}"));
-            }
             println!("simb_videos_per_s {:.1}", bench_videos_per_sec(secs));
             let r =
                 rpin::sim::phyre::bench::bench_sim(1000, &rpin::sim::phyre::SimParams::default())

@@ -15,7 +15,9 @@ use rpin::train::{RunSettings, Trainer};
 #[derive(Parser)]
 #[command(
     name = "train",
-    about = "Train RPIN (official hyper-parameters by default)"
+    about = "Train RPIN (official hyper-parameters by default)",
+    // `--lr -1` reaches the range check instead of reading as an unknown flag.
+    allow_negative_numbers = true
 )]
 struct Args {
     /// simb, simb-small, phyre, phyre-plan or phyre-small.

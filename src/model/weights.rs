@@ -134,7 +134,10 @@ fn read_checked(
         .into_iter()
         .collect();
     let views = st.tensors();
-    let rpin_file = require && (meta.contains_key(FORMAT_KEY) || meta.contains_key("format"));
+    // PyTorch's safetensors files carry `format: pt`; rpin's checkpoints `rpin-checkpoint-v1`.
+    let rpin_file = require
+        && (meta.contains_key(FORMAT_KEY)
+            || meta.get("format").is_some_and(|f| f.starts_with("rpin-")));
     match meta.get(CHECKSUM_KEY) {
         None if rpin_file => {
             return Err(WeightsError::Unreadable(
