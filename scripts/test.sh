@@ -8,8 +8,8 @@ step() { echo; echo "== $* ($(( $(date +%s) - start ))s)"; }
 step setup
 scripts/setup.sh
 
-step "node test: the static server refuses paths outside its folders"
-node --test tests/serve.test.mjs
+step "node tests: the static server's path checks, the page's URL-hash parser"
+node --test tests/serve.test.mjs tests/hash.test.mjs
 
 step "cargo fmt --check"
 cargo fmt --all -- --check

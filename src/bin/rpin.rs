@@ -158,7 +158,7 @@ impl TableArgs {
 enum SimCmd {
     /// SimB billiard videos as JSON (positions and velocities per frame and ball).
     Simb {
-        /// 1 to 100000 (about 12 kB of JSON each at the default size).
+        /// 1 to 100000 (about 10 kB of JSON each at the default size).
         #[arg(long, value_parser = usize_in::<1, 100000>)]
         videos: usize,
         #[arg(long, default_value_t = 0)]
