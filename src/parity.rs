@@ -137,8 +137,7 @@ pub fn run(dir: &Path, device: &Device) -> Result<Report, String> {
 }
 
 pub fn run_with_tolerance(dir: &Path, device: &Device, tolerance: f32) -> Result<Report, String> {
-    let read =
-        |f: &str| std::fs::read(dir.join(f)).map_err(|e| format!("{}: {e}", dir.join(f).display()));
+    let read = |f: &str| crate::io::read(&dir.join(f));
     let cfg_json: serde_json::Value =
         serde_json::from_slice(&read("config.json")?).map_err(|e| format!("config.json: {e}"))?;
     let cfg = RpinConfig::from_fixture_json(&cfg_json)?;
@@ -353,9 +352,7 @@ struct TrainFixture {
 
 impl TrainFixture {
     fn load(dir: &Path, inner: &Device, max_iters: u64) -> Result<Self, String> {
-        let read = |f: &str| {
-            std::fs::read(dir.join(f)).map_err(|e| format!("{}: {e}", dir.join(f).display()))
-        };
+        let read = |f: &str| crate::io::read(&dir.join(f));
         let cfg_json: serde_json::Value = serde_json::from_slice(&read("config.json")?)
             .map_err(|e| format!("config.json: {e}"))?;
         let mut cfg = RpinConfig::from_fixture_json(&cfg_json)?;
@@ -399,8 +396,8 @@ impl TrainFixture {
 
     fn read_json(&self, f: &str) -> Result<serde_json::Value, String> {
         let p = self.io_dir.join(f);
-        let b = std::fs::read(&p).map_err(|e| format!("{}: {e}", p.display()))?;
-        serde_json::from_slice(&b).map_err(|e| format!("{}: {e}", p.display()))
+        let b = crate::io::read(&p)?;
+        serde_json::from_slice(&b).map_err(|e| crate::io::err(&p, e))
     }
 }
 
@@ -410,10 +407,9 @@ fn read_fixture(
 ) -> Result<(serde_json::Value, HashMap<String, IoTensor>), String> {
     let jp = dir.join(format!("{f}.json"));
     let json: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(&jp).map_err(|e| format!("{}: {e}", jp.display()))?)
-            .map_err(|e| format!("{}: {e}", jp.display()))?;
+        serde_json::from_slice(&crate::io::read(&jp)?).map_err(|e| crate::io::err(&jp, e))?;
     let sp = dir.join(format!("{f}.safetensors"));
-    let tensors = read_io(&std::fs::read(&sp).map_err(|e| format!("{}: {e}", sp.display()))?)?;
+    let tensors = read_io(&crate::io::read(&sp)?)?;
     Ok((json, tensors))
 }
 

@@ -202,13 +202,11 @@ fn main() -> ExitCode {
     let holds_run = ["checkpoint.safetensors", "log.jsonl", "model.safetensors"]
         .iter()
         .any(|f| a.out.join(f).exists());
-    if holds_run && !a.resume {
-        if !a.force {
-            return fail(format!(
-                "{} holds a run; pass --resume to continue it or --force to move it aside",
-                a.out.display()
-            ));
-        }
+    if holds_run && !a.resume && !a.force {
+        return fail(format!(
+            "{} holds a run; pass --resume to continue it or --force to move it aside",
+            a.out.display()
+        ));
     }
     if let Err(e) = rpin::train::checkpoint::preflight(&settings, &a.out, a.resume) {
         return fail(e);

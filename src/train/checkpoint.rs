@@ -70,7 +70,7 @@ pub fn load(
         .map(|(k, v)| (k.clone(), v.clone()))
         .collect();
     tensors.retain(|k, _| !k.starts_with("adam_"));
-    load_into(model, tensors).map_err(|e| format!("{}: {e}", path.display()))?;
+    load_into(model, tensors).map_err(|e| err(path, e))?;
     adam.import(&moments, inner);
     adam.t = num("adam_t")? as u64;
     Ok(Loaded {

@@ -213,7 +213,7 @@ impl Data {
             g.seed = s.seed;
             let path = phyre_cache(out, &g);
             if let Some(d) = path.parent() {
-                std::fs::create_dir_all(d).map_err(|e| format!("{}: {e}", d.display()))?;
+                std::fs::create_dir_all(d).map_err(|e| crate::io::err(d, e))?;
             }
             let bar = indicatif::ProgressBar::new(0);
             bar.set_style(
@@ -343,7 +343,7 @@ impl Trainer {
         } else {
             None
         };
-        std::fs::create_dir_all(&self.out).map_err(|e| format!("{}: {e}", self.out.display()))?;
+        std::fs::create_dir_all(&self.out).map_err(|e| crate::io::err(&self.out, e))?;
         let mut model = Rpin::new(cfg, s.seed, &device)?;
         let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);
         let ckpt_path = self.out.join("checkpoint.safetensors");
