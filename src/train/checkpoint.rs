@@ -148,25 +148,37 @@ pub fn preflight(settings: &RunSettings, out: &Path, resume: bool) -> Result<(),
     let inner = Device::flex();
     let mut model = Rpin::new(&settings.model, 0, &inner)?;
     if resume {
-        let path = out.join("checkpoint.safetensors");
-        if !path.exists() {
-            return Err(format!(
-                "--resume: {} holds no checkpoint.safetensors",
-                out.display()
-            ));
-        }
-        let mut adam = Adam::new(0.0);
-        let c = load(&path, &mut model, &mut adam, &inner)?;
-        if c.settings != *settings {
-            return Err(format!(
-                "{} was written by a run with other settings; start a new --out or pass the same flags",
-                path.display()
-            ));
-        }
+        load_for_resume(out, settings, &mut model, &mut Adam::new(0.0), &inner)?;
     } else if let Some(init) = &settings.init {
         load_init(init, &mut model)?;
     }
     Ok(())
+}
+
+/// Loads the checkpoint of the run in `out` for `--resume`: it must be there and hold a run
+/// with exactly these settings.
+pub fn load_for_resume(
+    out: &Path,
+    settings: &RunSettings,
+    model: &mut Rpin,
+    adam: &mut Adam,
+    inner: &Device,
+) -> Result<Loaded, String> {
+    let path = out.join("checkpoint.safetensors");
+    if !path.exists() {
+        return Err(format!(
+            "--resume: {} holds no checkpoint.safetensors",
+            out.display()
+        ));
+    }
+    let c = load(&path, model, adam, inner)?;
+    if c.settings != *settings {
+        return Err(format!(
+            "{} was written by a run with other settings; start a new --out or pass the same flags",
+            path.display()
+        ));
+    }
+    Ok(c)
 }
 
 /// Loads `--init` weights (rpin or official, `.safetensors` or `.pth`) into `model`.

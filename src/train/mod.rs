@@ -351,19 +351,7 @@ impl Trainer {
         let mut elapsed_before = 0.0f64;
         let log_path = self.out.join("log.jsonl");
         if resume {
-            if !ckpt_path.exists() {
-                return Err(format!(
-                    "--resume: {} holds no checkpoint.safetensors",
-                    self.out.display()
-                ));
-            }
-            let c = checkpoint::load(&ckpt_path, &mut model, &mut adam, &inner)?;
-            if c.settings != *s {
-                return Err(format!(
-                    "{} was written by a run with other settings; start a new --out or pass the same flags",
-                    ckpt_path.display()
-                ));
-            }
+            let c = checkpoint::load_for_resume(&self.out, s, &mut model, &mut adam, &inner)?;
             step = c.step;
             elapsed_before = c.elapsed_secs;
             // Records past the checkpoint (logged before a kill) are logged again as the
