@@ -113,6 +113,10 @@ impl LineLog {
     /// Keeps only the lines `keep` accepts (a line cut short by a kill is dropped by the
     /// caller's parse), rewriting the file atomically.
     pub fn retain(path: &Path, keep: impl Fn(&str) -> bool) -> Result<(), String> {
+        // A log that is a device or a pipe has no lines to keep (and may never end).
+        if std::fs::metadata(path).is_ok_and(|m| !m.is_file()) {
+            return Ok(());
+        }
         let text = match std::fs::read(path) {
             Ok(b) => String::from_utf8_lossy(&b).into_owned(),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
@@ -126,5 +130,61 @@ impl LineLog {
             return Ok(());
         }
         write_atomic(path, kept.as_bytes())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("rpin-io-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_failed_write_leaves_the_old_file_and_no_temporary() {
+        let d = scratch("fail");
+        let p = d.join("out.json");
+        std::fs::write(&p, "old").unwrap();
+        let e = write_with(&p, |w| {
+            w.write_all(b"half of the new").map_err(|e| e.to_string())?;
+            Err("generation failed".into())
+        })
+        .unwrap_err();
+        assert!(
+            e.contains("out.json") && e.contains("generation failed"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "old");
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
+        write_atomic(&p, b"new").unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "new");
+        assert_eq!(std::fs::read_dir(&d).unwrap().count(), 1);
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn a_full_device_is_an_error_naming_it() {
+        let e = write_atomic(Path::new("/dev/full"), &[0; 1 << 16]).unwrap_err();
+        assert!(e.starts_with("/dev/full: "), "{e}");
+        let mut log = LineLog::open(Path::new("/dev/full")).unwrap();
+        let e = log.line("x".repeat(1 << 16)).unwrap_err();
+        assert!(e.starts_with("/dev/full: "), "{e}");
+        write_atomic(Path::new("/dev/null"), b"discarded").unwrap();
+    }
+
+    #[test]
+    fn retain_cuts_the_log_and_drops_a_cut_line() {
+        let d = scratch("log");
+        let p = d.join("log.jsonl");
+        std::fs::write(&p, "1\n2\n3\n4").unwrap();
+        LineLog::retain(&p, |l| l.parse::<u32>().is_ok_and(|n| n <= 2)).unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "1\n2\n");
+        LineLog::retain(&d.join("absent.jsonl"), |_| true).unwrap();
+        LineLog::retain(Path::new("/dev/zero"), |_| true).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
     }
 }
