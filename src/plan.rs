@@ -279,9 +279,100 @@ pub struct PhyrePlanRow {
     pub solved: f64,
 }
 
-/// AUCCESS of ranking `candidates` valid actions of each task by the classifier, against a
-/// seeded random ranking of the same actions; each ranking is tried in the simulator in order,
-/// up to `attempts` actions.
+/// One task's planning outcome: the attempt (1-based) at which each ranking first solved it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PhyreTaskResult {
+    pub task: String,
+    pub model_first_solved: Option<usize>,
+    pub random_first_solved: Option<usize>,
+}
+
+/// AUCCESS and solved rate of the model's and the random ranking over `results`.
+pub fn phyre_plan_rows(results: &[PhyreTaskResult], attempts: usize) -> Vec<PhyrePlanRow> {
+    let n = results.len().max(1) as f64;
+    let row = |name: &str, first: &dyn Fn(&PhyreTaskResult) -> Option<usize>| PhyrePlanRow {
+        name: name.into(),
+        auccess: 100.0
+            * results
+                .iter()
+                .map(|r| auccess(first(r), attempts))
+                .sum::<f64>()
+            / n,
+        solved: 100.0 * results.iter().filter(|r| first(r).is_some()).count() as f64 / n,
+    };
+    vec![
+        row("rpin", &|r| r.model_first_solved),
+        row("random", &|r| r.random_first_solved),
+    ]
+}
+
+/// Plans one PHYRE task: ranks `candidates` valid actions by the classifier and, beside it, in
+/// a random order seeded by `seed` and the task id; tries each ranking in the simulator in
+/// order, up to `attempts` actions.
+#[allow(clippy::too_many_arguments)]
+pub fn plan_phyre_task(
+    model: &Rpin,
+    task: &crate::sim::phyre::PhyreTask,
+    id: &str,
+    candidates: usize,
+    attempts: usize,
+    batch: usize,
+    seed: u64,
+    device: &Device,
+) -> Result<PhyreTaskResult, String> {
+    use crate::sim::phyre::{simulate, Status};
+    use rand::seq::SliceRandom;
+    let (actions, balls): (Vec<_>, Vec<_>) = valid_candidates(task, candidates)
+        .map_err(|e| e.to_string())?
+        .into_iter()
+        .unzip();
+    if actions.is_empty() {
+        return Err(format!("task {id} has no valid candidate action"));
+    }
+    let scores = score_balls(model, task, &balls, batch, device, |_| {})?;
+    let mut by_model: Vec<usize> = (0..actions.len()).collect();
+    by_model.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
+    let mut by_chance: Vec<usize> = (0..actions.len()).collect();
+    by_chance.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ task_seed(id)));
+    let mut verdicts: Vec<Option<bool>> = vec![None; actions.len()];
+    let mut first_solved = |order: &[usize]| -> Result<Option<usize>, String> {
+        for (k, &i) in order.iter().take(attempts).enumerate() {
+            let solved = match verdicts[i] {
+                Some(v) => v,
+                None => {
+                    let out =
+                        simulate(task, Some(actions[i]), 1, false).map_err(|e| e.to_string())?;
+                    let v = out.status == Status::Solved;
+                    verdicts[i] = Some(v);
+                    v
+                }
+            };
+            if solved {
+                return Ok(Some(k + 1));
+            }
+        }
+        Ok(None)
+    };
+    let model_first_solved = first_solved(&by_model)?;
+    let random_first_solved = first_solved(&by_chance)?;
+    Ok(PhyreTaskResult {
+        task: id.to_string(),
+        model_first_solved,
+        random_first_solved,
+    })
+}
+
+/// The random ranking's seed depends on the task, not on its place in a run, so a resumed run
+/// ranks every task as a fresh one would: the id's digits (`00012:034` is 12034).
+fn task_seed(id: &str) -> u64 {
+    id.bytes().filter(u8::is_ascii_digit).fold(0u64, |n, d| {
+        n.wrapping_mul(10).wrapping_add((d - b'0') as u64)
+    })
+}
+
+/// [`plan_phyre_task`] over `task_ids`, skipping those in `done`; `on_task` sees each new result
+/// (to save it) with the count of tasks finished. Returns every result, `done` included, in the
+/// order of `task_ids`.
 #[allow(clippy::too_many_arguments)]
 pub fn plan_phyre(
     model: &Rpin,
@@ -291,70 +382,182 @@ pub fn plan_phyre(
     batch: usize,
     seed: u64,
     device: &Device,
-    mut progress: impl FnMut(usize, usize),
-) -> Result<Vec<PhyrePlanRow>, String> {
-    use crate::sim::phyre::{load_tasks, simulate, Status};
-    use rand::seq::SliceRandom;
+    done: &[PhyreTaskResult],
+    mut on_task: impl FnMut(&PhyreTaskResult, usize) -> Result<(), String>,
+) -> Result<Vec<PhyreTaskResult>, String> {
+    use crate::sim::phyre::load_tasks;
     let tasks = load_tasks().map_err(|e| e.to_string())?;
-    let (mut model_sum, mut random_sum) = (0.0, 0.0);
-    let (mut model_solved, mut random_solved) = (0usize, 0usize);
-    for (ti, id) in task_ids.iter().enumerate() {
-        let task = tasks.get(id).map_err(|e| e.to_string())?;
-        let (actions, balls): (Vec<_>, Vec<_>) = valid_candidates(task, candidates)
-            .map_err(|e| e.to_string())?
-            .into_iter()
-            .unzip();
-        let scores = score_balls(model, task, &balls, batch, device, |_| {})?;
-        let mut by_model: Vec<usize> = (0..actions.len()).collect();
-        by_model.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-        let mut by_chance = by_model.clone();
-        by_chance.sort();
-        by_chance.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ ti as u64));
-        let mut verdicts: Vec<Option<bool>> = vec![None; actions.len()];
-        let mut first_solved = |order: &[usize]| -> Result<Option<usize>, String> {
-            for (k, &i) in order.iter().take(attempts).enumerate() {
-                let solved = match verdicts[i] {
-                    Some(v) => v,
-                    None => {
-                        let out = simulate(task, Some(actions[i]), 1, false)
-                            .map_err(|e| e.to_string())?;
-                        let v = out.status == Status::Solved;
-                        verdicts[i] = Some(v);
-                        v
-                    }
-                };
-                if solved {
-                    return Ok(Some(k + 1));
+    let mut out = Vec::with_capacity(task_ids.len());
+    for id in task_ids {
+        let result = match done.iter().find(|r| &r.task == id) {
+            Some(r) => r.clone(),
+            None => {
+                let task = tasks.get(id).map_err(|e| e.to_string())?;
+                let r =
+                    plan_phyre_task(model, task, id, candidates, attempts, batch, seed, device)?;
+                on_task(&r, out.len() + 1)?;
+                r
+            }
+        };
+        out.push(result);
+    }
+    Ok(out)
+}
+
+/// What a PHYRE planning run was asked, the first line of its results file: a resumed run
+/// must ask the same.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PhyrePlanSettings {
+    pub weights: String,
+    pub setup: String,
+    pub tasks: usize,
+    pub candidates: usize,
+    pub attempts: usize,
+    pub seed: u64,
+}
+
+/// A PHYRE planning run's results file: the settings, then one JSON line per finished task,
+/// each flushed to disk as it ends, so an interrupted run loses at most the task in flight.
+#[cfg(feature = "native")]
+pub struct PhyrePlanLog {
+    file: std::fs::File,
+    path: std::path::PathBuf,
+}
+
+#[cfg(feature = "native")]
+impl PhyrePlanLog {
+    /// Starts `path` afresh (refused if it exists), or with `resume` reads the tasks it holds,
+    /// after checking its settings are `settings`. A last line cut short by a kill is dropped.
+    pub fn open(
+        path: &std::path::Path,
+        settings: &PhyrePlanSettings,
+        resume: bool,
+    ) -> Result<(Self, Vec<PhyreTaskResult>), String> {
+        use std::io::Write;
+        let err = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+        let mut done = Vec::new();
+        if resume {
+            let text = std::fs::read_to_string(path).map_err(|e| err(&e))?;
+            let mut lines = text.lines();
+            let header: PhyrePlanSettings = lines
+                .next()
+                .and_then(|l| serde_json::from_str(l).ok())
+                .ok_or_else(|| err(&"not a PHYRE planning results file"))?;
+            if &header != settings {
+                return Err(err(&format!(
+                    "made with other settings ({}); resume with the same ones",
+                    serde_json::to_string(&header).unwrap_or_default()
+                )));
+            }
+            let rest: Vec<&str> = lines.collect();
+            for (k, line) in rest.iter().enumerate() {
+                match serde_json::from_str::<PhyreTaskResult>(line) {
+                    Ok(r) => done.push(r),
+                    Err(_) if k + 1 == rest.len() => {}
+                    Err(e) => return Err(err(&format!("line {}: {e}", k + 2))),
                 }
             }
-            Ok(None)
-        };
-        let m = first_solved(&by_model)?;
-        let r = first_solved(&by_chance)?;
-        model_sum += auccess(m, attempts);
-        random_sum += auccess(r, attempts);
-        model_solved += m.is_some() as usize;
-        random_solved += r.is_some() as usize;
-        progress(ti + 1, task_ids.len());
+            // Rewrite what was read in full, so that appending starts on a fresh line.
+            let mut text = serde_json::to_string(settings).map_err(|e| err(&e))? + "\n";
+            for r in &done {
+                text += &(serde_json::to_string(r).map_err(|e| err(&e))? + "\n");
+            }
+            let tmp = path.with_extension("jsonl.tmp");
+            std::fs::write(&tmp, text).map_err(|e| err(&e))?;
+            std::fs::rename(&tmp, path).map_err(|e| err(&e))?;
+        } else if path.exists() {
+            return Err(err(
+                &"exists: pass --resume to continue it, or another --results",
+            ));
+        }
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(|e| err(&e))?;
+        if !resume {
+            writeln!(
+                file,
+                "{}",
+                serde_json::to_string(settings).map_err(|e| err(&e))?
+            )
+            .and_then(|_| file.sync_data())
+            .map_err(|e| err(&e))?;
+        }
+        Ok((
+            PhyrePlanLog {
+                file,
+                path: path.to_path_buf(),
+            },
+            done,
+        ))
     }
-    let n = task_ids.len().max(1) as f64;
-    Ok(vec![
-        PhyrePlanRow {
-            name: "rpin".into(),
-            auccess: 100.0 * model_sum / n,
-            solved: 100.0 * model_solved as f64 / n,
-        },
-        PhyrePlanRow {
-            name: "random".into(),
-            auccess: 100.0 * random_sum / n,
-            solved: 100.0 * random_solved as f64 / n,
-        },
-    ])
+
+    pub fn append(&mut self, r: &PhyreTaskResult) -> Result<(), String> {
+        use std::io::Write;
+        let line = serde_json::to_string(r).map_err(|e| e.to_string())?;
+        writeln!(self.file, "{line}")
+            .and_then(|_| self.file.sync_data())
+            .map_err(|e| format!("{}: {e}", self.path.display()))
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[cfg(feature = "native")]
+    #[test]
+    fn a_plan_log_resumes_what_it_holds_and_refuses_what_it_does_not() {
+        let dir = std::env::temp_dir().join(format!("rpin-plan-log-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("results.jsonl");
+        let _ = std::fs::remove_file(&path);
+        let settings = PhyrePlanSettings {
+            weights: "w.safetensors".into(),
+            setup: "ball_within_template".into(),
+            tasks: 3,
+            candidates: 10,
+            attempts: 5,
+            seed: 1,
+        };
+        let result = |task: &str, m, r| PhyreTaskResult {
+            task: task.into(),
+            model_first_solved: m,
+            random_first_solved: r,
+        };
+        let (mut log, done) = PhyrePlanLog::open(&path, &settings, false).unwrap();
+        assert!(done.is_empty());
+        log.append(&result("00000:000", Some(2), None)).unwrap();
+        log.append(&result("00001:010", None, Some(4))).unwrap();
+        drop(log);
+        // A fresh run never replaces saved results.
+        let before = std::fs::read(&path).unwrap();
+        assert!(PhyrePlanLog::open(&path, &settings, false).is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), before);
+        // A line cut short by a kill is dropped; the rest resumes.
+        let mut cut = before.clone();
+        cut.extend_from_slice(b"{\"task\":\"00002:0");
+        std::fs::write(&path, &cut).unwrap();
+        let (mut log, done) = PhyrePlanLog::open(&path, &settings, true).unwrap();
+        assert_eq!(done.len(), 2);
+        assert_eq!(done[1], result("00001:010", None, Some(4)));
+        log.append(&result("00002:020", Some(1), Some(1))).unwrap();
+        drop(log);
+        let (_, done) = PhyrePlanLog::open(&path, &settings, true).unwrap();
+        assert_eq!(done.len(), 3);
+        let rows = phyre_plan_rows(&done, 5);
+        assert!((rows[0].solved - 200.0 / 3.0).abs() < 1e-9);
+        // Other settings are refused, and the file is left as it was.
+        let before = std::fs::read(&path).unwrap();
+        let other = PhyrePlanSettings {
+            candidates: 11,
+            ..settings.clone()
+        };
+        assert!(PhyrePlanLog::open(&path, &other, true).is_err());
+        assert_eq!(std::fs::read(&path).unwrap(), before);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn least_push_is_the_smaller_displacement_of_the_other_balls() {

@@ -93,6 +93,12 @@ enum Cmd {
         /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
         #[arg(long, default_value = "cpu")]
         device: DeviceSpec,
+        /// PHYRE: save each task's result to this JSON-lines file as it finishes.
+        #[arg(long)]
+        results: Option<PathBuf>,
+        /// PHYRE: continue the run saved in --results, skipping the tasks it holds.
+        #[arg(long, requires = "results")]
+        resume: bool,
     },
     /// The paper's prediction tables for trained weights.
     Eval {
@@ -407,6 +413,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             attempts,
             batch,
             device,
+            results,
+            resume,
         } => {
             let device = rpin::device::open(device)?;
             if tasks == 0 {
@@ -416,12 +424,18 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 if candidates == 0 || attempts == 0 || batch == 0 {
                     return Err("--candidates, --attempts and --batch must be positive".into());
                 }
-                print!(
-                    "{}",
-                    plan_phyre(
-                        &weights, &setup, tasks, candidates, attempts, batch, seed, &device
-                    )?
-                );
+                let run = PlanRun {
+                    weights,
+                    setup,
+                    tasks,
+                    candidates,
+                    attempts,
+                    batch,
+                    seed,
+                    results,
+                    resume,
+                };
+                print!("{}", plan_phyre(&run, &device)?);
                 return Ok(ExitCode::SUCCESS);
             }
             if !config.starts_with("simb") {
@@ -530,45 +544,86 @@ fn eval_phyre(
     Ok(rpin::eval::simb::table(&rows, t, &caption))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn plan_phyre(
-    weights: &Path,
-    setup: &str,
+struct PlanRun {
+    weights: PathBuf,
+    setup: String,
     tasks: usize,
     candidates: usize,
     attempts: usize,
     batch: usize,
     seed: u64,
-    device: &Device,
-) -> Result<String, String> {
-    let model = load_phyre_weights(weights, device)?;
-    let test = rpin::sim::phyre::fold0(setup)
+    results: Option<PathBuf>,
+    resume: bool,
+}
+
+fn plan_phyre(run: &PlanRun, device: &Device) -> Result<String, String> {
+    use rpin::plan::{phyre_plan_rows, PhyrePlanLog, PhyrePlanSettings};
+    let test = rpin::sim::phyre::fold0(&run.setup)
         .map_err(|e| e.to_string())?
         .test;
-    let n = tasks.min(test.len());
+    let n = run.tasks.min(test.len());
     let ids: Vec<String> = (0..n).map(|i| test[i * test.len() / n].clone()).collect();
-    let rows = rpin::plan::plan_phyre(
+    let settings = PhyrePlanSettings {
+        weights: run.weights.display().to_string(),
+        setup: run.setup.clone(),
+        tasks: n,
+        candidates: run.candidates,
+        attempts: run.attempts,
+        seed: run.seed,
+    };
+    let model = load_phyre_weights(&run.weights, device)?;
+    let (mut log, done) = match &run.results {
+        Some(path) => {
+            let (log, done) = PhyrePlanLog::open(path, &settings, run.resume)?;
+            (Some(log), done)
+        }
+        None => (None, Vec::new()),
+    };
+    let bar = indicatif::ProgressBar::new(n as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "PHYRE planning {bar:30} {pos}/{len} tasks, {elapsed} spent, {eta} left",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let already = ids
+        .iter()
+        .filter(|id| done.iter().any(|r| &r.task == *id))
+        .count();
+    bar.set_position(already as u64);
+    let results = rpin::plan::plan_phyre(
         &model,
         &ids,
-        candidates,
-        attempts,
-        batch,
-        seed,
+        run.candidates,
+        run.attempts,
+        run.batch,
+        run.seed,
         device,
-        |d, total| eprint!("\rPHYRE planning: {d}/{total} tasks"),
+        &done,
+        |r, _| {
+            bar.inc(1);
+            match log.as_mut() {
+                Some(log) => log.append(r),
+                None => Ok(()),
+            }
+        },
     )?;
-    eprintln!();
-    let name = if setup.contains("cross") {
+    bar.finish_and_clear();
+    let rows = phyre_plan_rows(&results, run.attempts);
+    let name = if run.setup.contains("cross") {
         "PHYRE-C"
     } else {
         "PHYRE-W"
     };
     let mut out = format!(
-        "{name} fold 0: AUCCESS x100 over {attempts} attempts, {n} test tasks spread over the \
-         split's {}, {candidates} candidate actions per task (the first valid ones of PHYRE's \
-         10k), model '{}'\n\n| method | AUCCESS | solved within {attempts} (%) |\n| --- | ---: | ---: |\n",
+        "{name} fold 0: AUCCESS x100 over {} attempts, {n} test tasks spread over the \
+         split's {}, {} candidate actions per task (the first valid ones of PHYRE's \
+         10k), model '{}'\n\n| method | AUCCESS | solved within {} (%) |\n| --- | ---: | ---: |\n",
+        run.attempts,
         test.len(),
-        model.cfg.name
+        run.candidates,
+        model.cfg.name,
+        run.attempts,
     );
     for r in rows {
         out += &format!("| {} | {:.2} | {:.1} |\n", r.name, r.auccess, r.solved);

@@ -4,7 +4,7 @@
 use std::cell::RefCell;
 
 use burn::tensor::activation::relu;
-use burn::tensor::module::conv2d;
+use burn::tensor::module::{batch_norm_train, conv2d};
 use burn::tensor::ops::{ConvOptions, PadMode};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 
@@ -367,21 +367,15 @@ impl Bn {
         let [n, c, h, w] = x.dims();
         if train {
             let count = (n * h * w) as f64;
-            let mean = x.clone().mean_dims(&[0, 2, 3]);
-            let centered = x - mean.clone();
-            let var = centered.clone().powi_scalar(2).mean_dims(&[0, 2, 3]);
-            let inv = var.clone().add_scalar(BN_EPS).sqrt().recip();
-            let y = centered * inv;
-            let mean1: Tensor<1> = mean.detach().reshape([c]);
-            let var1: Tensor<1> = var.detach().reshape([c]);
-            let unbiased = var1.mul_scalar(count / (count - 1.0).max(1.0));
+            let (y, mean, var) = self.normalise_batch(x);
+            let unbiased = var.mul_scalar(count / (count - 1.0).max(1.0));
             let rm = self.running_mean.borrow().clone();
             let rv = self.running_var.borrow().clone();
             *self.running_mean.borrow_mut() =
-                rm.mul_scalar(1.0 - BN_MOMENTUM) + mean1.mul_scalar(BN_MOMENTUM);
+                rm.mul_scalar(1.0 - BN_MOMENTUM) + mean.mul_scalar(BN_MOMENTUM);
             *self.running_var.borrow_mut() =
                 rv.mul_scalar(1.0 - BN_MOMENTUM) + unbiased.mul_scalar(BN_MOMENTUM);
-            y * self.weight.clone().reshape([1, c, 1, 1]) + self.bias.clone().reshape([1, c, 1, 1])
+            y
         } else {
             let mean = self.running_mean.borrow().clone().detach();
             let var = self.running_var.borrow().clone().detach();
@@ -389,6 +383,18 @@ impl Bn {
             let shift = self.bias.clone() - mean * scale.clone();
             x * scale.reshape([1, c, 1, 1]) + shift.reshape([1, c, 1, 1])
         }
+    }
+
+    /// `x` normalised with its own statistics, scaled and shifted; with the batch mean and
+    /// biased variance (constants to autodiff). One differentiable operation, not a graph of
+    /// reductions and broadcasts: the backward pass is its closed form.
+    fn normalise_batch(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<1>, Tensor<1>) {
+        #[cfg(feature = "native")]
+        if super::batch_norm::fused_on(&x.device()) {
+            return super::batch_norm::batch_norm_train(x, self.weight.clone(), self.bias.clone());
+        }
+        let out = batch_norm_train(x, self.weight.clone(), self.bias.clone(), BN_EPS);
+        (out.output, out.mean, out.variance)
     }
 
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
@@ -454,6 +460,107 @@ mod tests {
                     "n{n} {cin}->{cout} k{k} p{p} unroll {unroll}: {diff}"
                 );
             }
+        }
+    }
+}
+
+#[cfg(all(test, feature = "native"))]
+mod batch_norm_tests {
+    use super::*;
+
+    fn vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    /// The one-operation training BatchNorm gives the composed formula's output, statistics and
+    /// gradients (through an uneven loss, so every term of the backward counts).
+    #[test]
+    fn batch_norm_matches_the_composed_formula() {
+        let device = Device::flex().autodiff();
+        let (n, c, h, w) = (3, 4, 5, 2);
+        let len = n * c * h * w;
+        let xs: Vec<f32> = (0..len)
+            .map(|i| ((i * 37 % 101) as f32 / 17.0).sin() * 2.0 + 0.3)
+            .collect();
+        let ws: Vec<f32> = (0..len)
+            .map(|i| ((i * 13 % 29) as f32 / 7.0).cos())
+            .collect();
+        let loss_weights = tensor(ws, [n, c, h, w], &device);
+        let bn = || {
+            let mut bn = Bn::new(c, &device);
+            bn.weight = leaf(tensor(vec![0.5, 1.5, -0.7, 1.1], [c], &device));
+            bn.bias = leaf(tensor(vec![0.1, -0.2, 0.3, 0.0], [c], &device));
+            bn
+        };
+        let x = || tensor(xs.clone(), [n, c, h, w], &device).require_grad();
+
+        let (bn1, x1) = (bn(), x());
+        let y1 = bn1.forward(x1.clone(), true);
+        let grads1 = (y1.clone() * loss_weights.clone()).sum().backward();
+
+        let (bn2, x2) = (bn(), x());
+        let mean = x2.clone().mean_dims(&[0, 2, 3]);
+        let centered = x2.clone() - mean.clone();
+        let var = centered.clone().powi_scalar(2).mean_dims(&[0, 2, 3]);
+        let y2 = centered
+            * var.clone().add_scalar(BN_EPS).sqrt().recip()
+            * bn2.weight.clone().reshape([1, c, 1, 1])
+            + bn2.bias.clone().reshape([1, c, 1, 1]);
+        let grads2 = (y2.clone() * loss_weights).sum().backward();
+        let count = (n * h * w) as f64;
+        let running_var = var
+            .reshape([c])
+            .mul_scalar(count / (count - 1.0) * 0.1)
+            .add_scalar(0.9);
+
+        let checks = [
+            ("y", max_diff(&vec(y1), &vec(y2))),
+            (
+                "running_mean",
+                max_diff(
+                    &vec(bn1.running_mean.borrow().clone()),
+                    &vec(mean.reshape([c]).mul_scalar(0.1)),
+                ),
+            ),
+            (
+                "running_var",
+                max_diff(&vec(bn1.running_var.borrow().clone()), &vec(running_var)),
+            ),
+            (
+                "dx",
+                max_diff(
+                    &vec(x1.grad(&grads1).unwrap()),
+                    &vec(x2.grad(&grads2).unwrap()),
+                ),
+            ),
+            (
+                "dweight",
+                max_diff(
+                    &vec(bn1.weight.grad(&grads1).unwrap()),
+                    &vec(bn2.weight.grad(&grads2).unwrap()),
+                ),
+            ),
+            (
+                "dbias",
+                max_diff(
+                    &vec(bn1.bias.grad(&grads1).unwrap()),
+                    &vec(bn2.bias.grad(&grads2).unwrap()),
+                ),
+            ),
+        ];
+        for (name, diff) in checks {
+            assert!(diff < 1e-5, "{name} differs by {diff}");
         }
     }
 }

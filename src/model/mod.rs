@@ -1,6 +1,8 @@
 //! The RPIN network in burn: backend-agnostic, no I/O and no simulation.
 
 pub mod backbone;
+#[cfg(feature = "native")]
+pub mod batch_norm;
 pub mod config;
 pub mod interaction;
 pub mod layers;

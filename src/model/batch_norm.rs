@@ -1,0 +1,312 @@
+//! Training-mode BatchNorm as one autodiff node that holds its own inputs, on PyTorch's own
+//! `native_batch_norm` kernels under LibTorch.
+//!
+//! The composed formula records a dozen broadcast reductions per BatchNorm, the largest cost of a
+//! CPU training step; burn's `batch_norm_train` kernels are one node each way, and LibTorch's
+//! fuse each direction into one kernel.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    backend_extension, Autodiff, Backend, BackendTypes, Dispatch, DispatchDevice, Flex, Scalar,
+    TensorMetadata,
+};
+use burn::tensor::{Device, Shape, Tensor};
+
+use super::layers::BN_EPS;
+
+#[backend_extension(Flex, LibTorch: cfg(feature = "tch"), Autodiff)]
+pub trait FusedBatchNorm: Backend {
+    /// Normalises NCHW `x` with its own per-channel statistics, then scales and shifts:
+    /// `(y, batch mean, biased batch variance)`, the last two of shape `[C]`.
+    fn fused_batch_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        // PyTorch's order of operations, `(x - mean) * invstd * weight + bias`: a ReLU follows
+        // every BatchNorm, and rounding that differs from the official code's can push an
+        // activation that sits at zero to the other side.
+        let c = weight.shape()[0];
+        let channel_mean = |t| [0, 2, 3].into_iter().fold(t, Self::float_mean_dim);
+        let mean = channel_mean(x.clone());
+        let centered = Self::float_sub(x, mean.clone());
+        let var = channel_mean(Self::float_powi_scalar(
+            centered.clone(),
+            Scalar::from(2i64),
+        ));
+        let inv_std = Self::float_recip(Self::float_sqrt(Self::float_add_scalar(
+            var.clone(),
+            Scalar::from(BN_EPS),
+        )));
+        let y = Self::float_add(
+            Self::float_mul(
+                Self::float_mul(centered, inv_std),
+                Self::float_reshape(weight, Shape::new([1, c, 1, 1])),
+            ),
+            Self::float_reshape(bias, Shape::new([1, c, 1, 1])),
+        );
+        (
+            y,
+            Self::float_reshape(mean, Shape::new([c])),
+            Self::float_reshape(var, Shape::new([c])),
+        )
+    }
+
+    /// The gradients `(dx, dweight, dbias)` of [`Self::fused_batch_norm`] for the output
+    /// gradient `dy`.
+    fn fused_batch_norm_backward(
+        dy: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        var: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let g = Self::batch_norm_train_backward(x, weight, mean, var, BN_EPS, dy);
+        (g.x_grad, g.gamma_grad, g.beta_grad)
+    }
+}
+
+impl FusedBatchNorm for Flex {}
+
+#[cfg(feature = "tch")]
+impl FusedBatchNorm for burn::backend::LibTorch {
+    fn fused_batch_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        use burn::backend::libtorch::TchTensor;
+        let (y, mean, inv_std) = tch::Tensor::native_batch_norm(
+            &x.tensor,
+            Some(&weight.tensor),
+            Some(&bias.tensor),
+            None::<&tch::Tensor>,
+            None::<&tch::Tensor>,
+            true,
+            0.0,
+            BN_EPS,
+        );
+        let var = inv_std.pow_tensor_scalar(-2.0) - BN_EPS;
+        (TchTensor::new(y), TchTensor::new(mean), TchTensor::new(var))
+    }
+
+    fn fused_batch_norm_backward(
+        dy: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        var: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        use burn::backend::libtorch::TchTensor;
+        let inv_std = (var.tensor + BN_EPS).rsqrt();
+        let (dx, dweight, dbias) = tch::Tensor::native_batch_norm_backward(
+            &dy.tensor,
+            &x.tensor,
+            Some(&weight.tensor),
+            None::<&tch::Tensor>,
+            None::<&tch::Tensor>,
+            Some(&mean.tensor),
+            Some(&inv_std),
+            true,
+            BN_EPS,
+            &[true, true, true],
+        );
+        (
+            TchTensor::new(dx),
+            TchTensor::new(dweight),
+            TchTensor::new(dbias),
+        )
+    }
+}
+
+#[derive(Debug)]
+struct BatchNormBackward;
+
+impl<B: FusedBatchNorm> Backward<B, 3> for BatchNormBackward {
+    /// `x`, weight, batch mean, batch variance.
+    type State = (
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+        FloatTensor<B>,
+    );
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let [node_x, node_weight, node_bias] = ops.parents;
+        let dy = grads.consume::<B>(&ops.node);
+        let (x, weight, mean, var) = ops.state;
+        let (dx, dweight, dbias) = B::fused_batch_norm_backward(dy, x, weight, mean, var);
+        for (node, grad) in [(node_x, dx), (node_weight, dweight), (node_bias, dbias)] {
+            if let Some(node) = node {
+                grads.register::<B>(node.id, grad);
+            }
+        }
+    }
+}
+
+impl<B: FusedBatchNorm, C: CheckpointStrategy> FusedBatchNorm for Autodiff<B, C> {
+    fn fused_batch_norm(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (y, mean, var) = B::fused_batch_norm(
+            x.primitive().clone(),
+            weight.primitive().clone(),
+            bias.primitive().clone(),
+        );
+        let y = match BatchNormBackward
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish(
+                (
+                    x.into_primitive(),
+                    weight.into_primitive(),
+                    mean.clone(),
+                    var.clone(),
+                ),
+                y,
+            ),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        };
+        (y, constant::<B, C>(mean), constant::<B, C>(var))
+    }
+
+    // Only the inner backend's backward is called (by `BatchNormBackward`); this is the same
+    // computation on constants, for completeness of the trait.
+    fn fused_batch_norm_backward(
+        dy: FloatTensor<Self>,
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        mean: FloatTensor<Self>,
+        var: FloatTensor<Self>,
+    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+        let (dx, dweight, dbias) = B::fused_batch_norm_backward(
+            dy.into_primitive(),
+            x.into_primitive(),
+            weight.into_primitive(),
+            mean.into_primitive(),
+            var.into_primitive(),
+        );
+        (
+            constant::<B, C>(dx),
+            constant::<B, C>(dweight),
+            constant::<B, C>(dbias),
+        )
+    }
+}
+
+/// An inner-backend tensor as an autodiff tensor that no gradient flows through.
+fn constant<B: Backend, C: CheckpointStrategy>(t: FloatTensor<B>) -> FloatTensor<Autodiff<B, C>> {
+    <Autodiff<B, C> as BackendTypes>::FloatTensorPrimitive::new(t)
+}
+
+/// Whether `device` (with or without autodiff) runs [`batch_norm_train`].
+pub fn fused_on(device: &Device) -> bool {
+    match device.clone().inner().as_dispatch() {
+        DispatchDevice::Flex(_) => true,
+        #[cfg(feature = "tch")]
+        DispatchDevice::LibTorch(_) => true,
+        _ => false,
+    }
+}
+
+/// Training-mode BatchNorm of NCHW `x`: `(y, batch mean, biased batch variance)`, the
+/// statistics detached. Only for devices where [`fused_on`] holds.
+pub fn batch_norm_train(
+    x: Tensor<4>,
+    weight: Tensor<1>,
+    bias: Tensor<1>,
+) -> (Tensor<4>, Tensor<1>, Tensor<1>) {
+    let (y, mean, var) = <Dispatch as FusedBatchNorm>::fused_batch_norm(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+    );
+    (
+        Tensor::from_dispatch(y),
+        Tensor::from_dispatch(mean),
+        Tensor::from_dispatch(var),
+    )
+}
+
+#[cfg(all(test, feature = "tch"))]
+mod tests {
+    use super::*;
+    use burn::tensor::module::batch_norm_train as burn_batch_norm_train;
+    use burn::tensor::TensorData;
+
+    fn vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .unwrap()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    /// PyTorch's kernels give burn's output, statistics and gradients for `x`, weight and bias
+    /// (through an uneven loss, so every term of the backward counts).
+    #[test]
+    fn native_batch_norm_matches_burns() {
+        let device = Device::libtorch().autodiff();
+        let (n, c, h, w) = (3, 4, 5, 2);
+        let len = n * c * h * w;
+        let xs: Vec<f32> = (0..len)
+            .map(|i| ((i * 37 % 101) as f32 / 17.0).sin() * 2.0 + 0.3)
+            .collect();
+        let ws: Vec<f32> = (0..len)
+            .map(|i| ((i * 13 % 29) as f32 / 7.0).cos())
+            .collect();
+        let channels =
+            |v: [f32; 4]| Tensor::<1>::from_data(TensorData::new(v.to_vec(), [c]), &device);
+        let x = || {
+            Tensor::<4>::from_data(TensorData::new(xs.clone(), [n, c, h, w]), &device)
+                .require_grad()
+        };
+        let loss_weights =
+            Tensor::<4>::from_data(TensorData::new(ws.clone(), [n, c, h, w]), &device);
+        let gamma = || channels([0.5, 1.5, -0.7, 1.1]).require_grad();
+        let beta = || channels([0.1, -0.2, 0.3, 0.0]).require_grad();
+
+        let (x1, g1, b1) = (x(), gamma(), beta());
+        let (y1, mean1, var1) = batch_norm_train(x1.clone(), g1.clone(), b1.clone());
+        let grads1 = (y1.clone() * loss_weights.clone()).sum().backward();
+
+        let (x2, g2, b2) = (x(), gamma(), beta());
+        let out = burn_batch_norm_train(x2.clone(), g2.clone(), b2.clone(), BN_EPS);
+        let grads2 = (out.output.clone() * loss_weights).sum().backward();
+
+        let grad = |t: &Tensor<4>, g| vec(t.grad(g).unwrap());
+        let grad1 = |t: &Tensor<1>, g| vec(t.grad(g).unwrap());
+        let checks = [
+            ("y", max_diff(&vec(y1), &vec(out.output))),
+            ("mean", max_diff(&vec(mean1), &vec(out.mean))),
+            ("var", max_diff(&vec(var1), &vec(out.variance))),
+            ("dx", max_diff(&grad(&x1, &grads1), &grad(&x2, &grads2))),
+            (
+                "dweight",
+                max_diff(&grad1(&g1, &grads1), &grad1(&g2, &grads2)),
+            ),
+            (
+                "dbias",
+                max_diff(&grad1(&b1, &grads1), &grad1(&b2, &grads2)),
+            ),
+        ];
+        for (name, diff) in checks {
+            assert!(diff < 1e-4, "{name} differs by {diff}");
+        }
+    }
+}
