@@ -235,6 +235,14 @@ enum ModelCmd {
         #[arg(long, default_value = "simb")]
         config: String,
     },
+    /// The learning-curve picture: error and AUCCESS against training samples for the runs and
+    /// results a manifest names, with the paper's and the baselines'.
+    Curve {
+        #[arg(long, default_value = "weights/learning-curve.json")]
+        manifest: PathBuf,
+        #[arg(long, default_value = "weights/learning-curve.png")]
+        out: PathBuf,
+    },
     /// Turn a training checkpoint into a weights file (config stored inside).
     Export {
         #[arg(long)]
@@ -398,6 +406,10 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 "{}",
                 eval_simb(&config, &weights, videos, per_video, batch, horizon, &device)?
             );
+        }
+        Cmd::Model(ModelCmd::Curve { manifest, out }) => {
+            rpin::train::plot::plot_learning_curve(&manifest, &out)?;
+            println!("wrote {}", out.display());
         }
         Cmd::Model(ModelCmd::Export { checkpoint, out }) => {
             let info = rpin::train::checkpoint::export_weights(&checkpoint, &out)?;

@@ -1,68 +1,347 @@
-//! Loss and validation curves from a run's JSONL log, as a PNG.
+//! Pictures of training: a run's loss and validation curves, and the learning curve of the
+//! shipped weights against the paper and the baselines. Text is drawn with a bundled DejaVu
+//! font, so nothing is needed from the machine.
 
 use std::path::Path;
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
+use serde::Deserialize;
 
+const FONT: &str = "sans-serif";
+
+fn register_font() -> Result<(), String> {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let ok = *REGISTERED.get_or_init(|| {
+        plotters::style::register_font(
+            FONT,
+            FontStyle::Normal,
+            include_bytes!("../../assets/fonts/DejaVuSans.ttf"),
+        )
+        .is_ok()
+    });
+    ok.then_some(())
+        .ok_or_else(|| "the bundled font did not load".into())
+}
+
+fn e(err: impl std::fmt::Display) -> String {
+    err.to_string()
+}
+
+/// `(step, samples, value)` of every `kind` record of a log that has `field`; samples come from
+/// the training records (validation records carry only the step).
+fn log_series(text: &str, kind: &str, field: &str) -> Vec<(f64, f64, f64)> {
+    let records: Vec<serde_json::Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let mut samples_at: Vec<(f64, f64)> = records
+        .iter()
+        .filter(|v| v["kind"] == "train")
+        .filter_map(|v| Some((v["step"].as_f64()?, v["samples"].as_f64()?)))
+        .collect();
+    samples_at.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let per_step = samples_at
+        .last()
+        .map(|&(s, n)| if s > 0.0 { n / s } else { 0.0 })
+        .unwrap_or(0.0);
+    records
+        .iter()
+        .filter(|v| v["kind"] == kind)
+        .filter_map(|v| {
+            let step = v["step"].as_f64()?;
+            Some((step, step * per_step, v[field].as_f64()?))
+        })
+        .collect()
+}
+
+/// The loss and validation error of a run's JSONL log against the optimiser step, as a PNG.
 pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
-    let text = std::fs::read_to_string(log).map_err(|e| e.to_string())?;
-    let mut train = Vec::new();
-    let mut val = Vec::new();
-    for line in text.lines() {
-        let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
-            continue;
-        };
-        let step = v["step"].as_f64().unwrap_or(0.0);
-        match v["kind"].as_str() {
-            Some("train") => {
-                if let Some(l) = v["loss"].as_f64() {
-                    train.push((step, l.max(1e-9)));
-                }
-            }
-            Some("val") => {
-                if let Some(e) = v["error_x1000"].as_f64() {
-                    val.push((step, (e / 1e3).max(1e-9)));
-                }
-            }
-            _ => {}
-        }
-    }
+    register_font()?;
+    let text = std::fs::read_to_string(log).map_err(|err| format!("{}: {err}", log.display()))?;
+    let train: Vec<(f64, f64)> = log_series(&text, "train", "loss")
+        .into_iter()
+        .map(|(s, _, l)| (s, l.max(1e-9)))
+        .collect();
+    let val: Vec<(f64, f64)> = log_series(&text, "val", "error_x1000")
+        .into_iter()
+        .map(|(s, _, v)| (s, (v / 1e3).max(1e-9)))
+        .collect();
     if train.is_empty() {
-        return Err("no training records to plot".into());
+        return Err(format!("{}: no training records to plot", log.display()));
     }
-    let root = BitMapBackend::new(out, (900, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let root = BitMapBackend::new(out, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
     let xmax = train.iter().chain(&val).map(|p| p.0).fold(1.0, f64::max);
     let ys: Vec<f64> = train.iter().chain(&val).map(|p| p.1).collect();
     let ymin = ys.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-9);
     let ymax = ys.iter().cloned().fold(0.0, f64::max).max(ymin * 10.0);
     let mut chart = ChartBuilder::on(&root)
+        .caption("Training curves", (FONT, 22))
         .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
         .build_cartesian_2d(0f64..xmax, (ymin..ymax).log_scale())
-        .map_err(|e| e.to_string())?;
-    // No fonts are assumed on the machine, so no text: grey lines mark each power of ten
-    // (log scale); blue is the training loss, red the validation error on [0, T].
-    let mut decade = 10f64.powf(ymin.log10().floor());
-    while decade <= ymax {
-        if decade >= ymin {
-            chart
-                .draw_series(LineSeries::new(
-                    vec![(0.0, decade), (xmax, decade)],
-                    &RGBColor(210, 210, 210),
-                ))
-                .map_err(|e| e.to_string())?;
-        }
-        decade *= 10.0;
-    }
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("optimiser step")
+        .y_desc("loss / error (log scale)")
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .draw()
+        .map_err(e)?;
     chart
         .draw_series(LineSeries::new(train, &BLUE))
-        .map_err(|e| e.to_string())?
-        .label("training loss");
+        .map_err(e)?
+        .label("training loss")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
     if !val.is_empty() {
         chart
             .draw_series(LineSeries::new(val, RED.stroke_width(2)))
-            .map_err(|e| e.to_string())?
-            .label("validation error on [0,T]");
+            .map_err(e)?
+            .label("validation error (normalised box centres)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED.stroke_width(2)));
     }
-    root.present().map_err(|e| e.to_string())
+    chart
+        .configure_series_labels()
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    root.present()
+        .map_err(|err| format!("{}: {err}", out.display()))
+}
+
+/// What the learning-curve picture shows: the shipped runs' logs and measured results (the
+/// model cards' numbers), and the paper's and the baselines' results.
+#[derive(Deserialize)]
+pub struct CurveManifest {
+    pub simb: SimbCurve,
+    pub phyre: PhyreCurve,
+}
+
+#[derive(Deserialize)]
+pub struct SimbCurve {
+    /// The chained runs of the shipped weights, in training order.
+    pub runs: Vec<CurveRun>,
+    /// Test error x1000 on [0, T] of shipped weights: `(samples, error, label)`.
+    pub test: Vec<(f64, f64, String)>,
+    /// `(error, label)`: constant across samples.
+    pub baselines: Vec<(f64, String)>,
+    /// The paper's `(samples, error)`.
+    pub paper: (f64, f64),
+}
+
+#[derive(Deserialize)]
+pub struct CurveRun {
+    /// A JSONL training log, relative to the manifest.
+    pub log: String,
+    pub label: String,
+}
+
+#[derive(Deserialize)]
+pub struct PhyreCurve {
+    /// `(samples, AUCCESS, label)` of shipped weights.
+    pub test: Vec<(f64, f64, String)>,
+    /// `(AUCCESS, label)`: constant across samples.
+    pub baselines: Vec<(f64, String)>,
+    /// The paper's `(samples, AUCCESS)`, per setup: `(samples, AUCCESS, label)`.
+    pub paper: Vec<(f64, f64, String)>,
+}
+
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(23, 190, 207),
+];
+
+/// Error and AUCCESS against training samples for the shipped weights (log axes), with the
+/// paper's result and the baselines as lines: where the training budget stands.
+pub fn plot_learning_curve(manifest: &Path, out: &Path) -> Result<(), String> {
+    register_font()?;
+    let bytes = std::fs::read(manifest).map_err(|err| format!("{}: {err}", manifest.display()))?;
+    let m: CurveManifest =
+        serde_json::from_slice(&bytes).map_err(|err| format!("{}: {err}", manifest.display()))?;
+    let dir = manifest.parent().unwrap_or(Path::new("."));
+    let mut runs = Vec::new();
+    let mut offset = 0.0;
+    for run in &m.simb.runs {
+        let path = dir.join(&run.log);
+        let text =
+            std::fs::read_to_string(&path).map_err(|err| format!("{}: {err}", path.display()))?;
+        let val: Vec<(f64, f64)> = log_series(&text, "val", "error_x1000")
+            .into_iter()
+            .map(|(_, n, v)| (offset + n, v))
+            .collect();
+        let trained = log_series(&text, "train", "samples")
+            .last()
+            .map(|p| p.2)
+            .ok_or_else(|| format!("{}: no training records", path.display()))?;
+        offset += trained;
+        runs.push((run.label.clone(), val));
+    }
+    let root = BitMapBackend::new(out, (1400, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    let (left, right) = root.split_horizontally(760);
+    simb_panel(&left, &m.simb, &runs)?;
+    phyre_panel(&right, &m.phyre)?;
+    root.present()
+        .map_err(|err| format!("{}: {err}", out.display()))
+}
+
+/// 1000 as "1K", 2e7 as "20M".
+fn count(x: f64) -> String {
+    match x {
+        x if x >= 1e6 => format!("{}M", x / 1e6),
+        x if x >= 1e3 => format!("{}K", x / 1e3),
+        x => format!("{x}"),
+    }
+}
+
+/// Baselines in greys and browns, apart from the runs' colours.
+const BASELINE: [RGBColor; 2] = [RGBColor(90, 90, 90), RGBColor(170, 110, 80)];
+
+type Panel<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+fn simb_panel(
+    area: &Panel,
+    m: &SimbCurve,
+    runs: &[(String, Vec<(f64, f64)>)],
+) -> Result<(), String> {
+    let mut chart = ChartBuilder::on(area)
+        .caption("SimB: prediction error vs training samples", (FONT, 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..300.0).log_scale())
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("training samples (log scale)")
+        .y_desc("error x1000, normalised centres (log)")
+        .x_label_formatter(&|x| count(*x))
+        .y_label_formatter(&|y| format!("{y}"))
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 15))
+        .draw()
+        .map_err(e)?;
+    for (i, (label, val)) in runs.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        chart
+            .draw_series(LineSeries::new(val.clone(), c.stroke_width(2)))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    for (i, (error, label)) in m.baselines.iter().enumerate() {
+        let c = BASELINE[i % BASELINE.len()];
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(1e3, *error), (5e7, *error)],
+                8,
+                5,
+                c.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    chart
+        .draw_series(
+            m.test
+                .iter()
+                .map(|(n, v, _)| Circle::new((*n, *v), 6, BLACK.filled())),
+        )
+        .map_err(e)?
+        .label(
+            m.test
+                .first()
+                .map(|t| t.2.as_str())
+                .unwrap_or("test error of the shipped weights"),
+        )
+        .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.filled()));
+    let (n, v) = m.paper;
+    chart
+        .draw_series(std::iter::once(TriangleMarker::new(
+            (n, v),
+            8,
+            RED.filled(),
+        )))
+        .map_err(e)?
+        .label("paper (RPIN, 20M samples)")
+        .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, RED.filled()));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FONT, 13))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)
+}
+
+fn phyre_panel(area: &Panel, m: &PhyreCurve) -> Result<(), String> {
+    let mut chart = ChartBuilder::on(area)
+        .caption("PHYRE fold 0: AUCCESS vs training samples", (FONT, 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(50)
+        .build_cartesian_2d((1e3f64..1e7).log_scale(), 0f64..100.0)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("training samples (log scale)")
+        .y_desc("AUCCESS x100")
+        .x_label_formatter(&|x| count(*x))
+        .y_label_formatter(&|y| format!("{y}"))
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 15))
+        .draw()
+        .map_err(e)?;
+    for (i, (auccess, label)) in m.baselines.iter().enumerate() {
+        let c = BASELINE[i % BASELINE.len()];
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(1e3, *auccess), (1e7, *auccess)],
+                8,
+                5,
+                c.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    for (i, (n, v, label)) in m.test.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        chart
+            .draw_series(std::iter::once(Circle::new((*n, *v), 6, c.filled())))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, c.filled()));
+    }
+    for (i, (n, v, label)) in m.paper.iter().enumerate() {
+        let c = PALETTE[i % PALETTE.len()];
+        chart
+            .draw_series(std::iter::once(TriangleMarker::new(
+                (*n, *v),
+                8,
+                c.filled(),
+            )))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, c.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 13))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)
 }
