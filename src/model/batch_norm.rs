@@ -94,6 +94,8 @@ impl FusedBatchNorm for burn::backend::LibTorch {
         (TchTensor::new(y), TchTensor::new(mean), TchTensor::new(var))
     }
 
+    // LibTorch exports no CPU kernel for the backward (its `native_batch_norm_backward` is not
+    // in the C API), so this is the closed form in five of its kernels.
     fn fused_batch_norm_backward(
         dy: FloatTensor<Self>,
         x: FloatTensor<Self>,
@@ -102,24 +104,19 @@ impl FusedBatchNorm for burn::backend::LibTorch {
         var: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         use burn::backend::libtorch::TchTensor;
+        let c = weight.tensor.size()[0];
+        let per_channel = [1, c, 1, 1];
+        let dims: &[i64] = &[0, 2, 3];
+        let count = (x.tensor.numel() as i64 / c) as f64;
         let inv_std = (var.tensor + BN_EPS).rsqrt();
-        let (dx, dweight, dbias) = tch::Tensor::native_batch_norm_backward(
-            &dy.tensor,
-            &x.tensor,
-            Some(&weight.tensor),
-            None::<&tch::Tensor>,
-            None::<&tch::Tensor>,
-            Some(&mean.tensor),
-            Some(&inv_std),
-            true,
-            BN_EPS,
-            &[true, true, true],
-        );
-        (
-            TchTensor::new(dx),
-            TchTensor::new(dweight),
-            TchTensor::new(dbias),
-        )
+        let x_hat = (&x.tensor - mean.tensor.view(per_channel)) * inv_std.view(per_channel);
+        let dbias = dy.tensor.sum_dim_intlist(dims, false, tch::Kind::Float);
+        let dweight = (&dy.tensor * &x_hat).sum_dim_intlist(dims, false, tch::Kind::Float);
+        // dx = w / std * (dy - mean(dy) - x_hat * mean(dy * x_hat))
+        let dx = (&dy.tensor - (&dbias / count).view(per_channel))
+            .addcmul(&x_hat, &(&dweight / -count).view(per_channel))
+            * (&weight.tensor * &inv_std).view(per_channel);
+        (TchTensor::new(dx), TchTensor::new(dweight), TchTensor::new(dbias))
     }
 }
 
