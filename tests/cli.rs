@@ -220,6 +220,8 @@ fn every_bad_input_is_one_line_exit_2_and_changes_no_file() {
         (Rpin, s(&["plan", "--config", "simb", "--weights", &simb, "--tasks", "0"]), 2, "--tasks".into()),
         (Rpin, s(&["plan", "--config", "simb", "--weights", &d("corrupt.safetensors")]), 2, "checksum".into()),
         (Rpin, s(&["plan", "--config", "phyre", "--weights", &simb, "--tasks", "1"]), 2, "not a PHYRE one".into()),
+        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--tasks", "1", "--results", &d("keep.json")]), 2, "keep.json".into()),
+        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--tasks", "1", "--resume"]), 2, "--results".into()),
         (Rpin, s(&["bench", "train", "--batch", "1000000000"]), 2, "--batch".into()),
         (Rpin, s(&["bench", "train", "--batch", "0"]), 2, "--batch".into()),
         (Rpin, s(&["bench", "train", "--config", "nope"]), 2, "nope".into()),

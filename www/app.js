@@ -115,10 +115,12 @@ function readHash() {
 function reportBadHash(bad) {
   if (!bad.length) return;
   const h = new URLSearchParams(location.hash.slice(1));
-  const shown = bad.map((k) => {
-    const v = h.get(k) || "";
-    return `${k.slice(0, 20)}=${v.length > 24 ? v.slice(0, 24) + "…" : v}`;
-  });
+  // Control characters (an encoded NUL) are shown as escapes, long values cut.
+  const visible = (t, n) => {
+    const e = t.replace(/[\u0000-\u001f\u007f]/g, (c) => `\\x${c.charCodeAt(0).toString(16).padStart(2, "0")}`);
+    return e.length > n ? e.slice(0, n) + "…" : e;
+  };
+  const shown = bad.map((k) => `${visible(k, 20)}=${visible(h.get(k) || "", 24)}`);
   showNotice(`Ignored in the link: ${shown.join(", ")} (not a valid value).`);
 }
 
