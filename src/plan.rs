@@ -462,9 +462,7 @@ impl PhyrePlanLog {
             for r in &done {
                 text += &(serde_json::to_string(r).map_err(|e| err(&e))? + "\n");
             }
-            let tmp = path.with_extension("jsonl.tmp");
-            std::fs::write(&tmp, text).map_err(|e| err(&e))?;
-            std::fs::rename(&tmp, path).map_err(|e| err(&e))?;
+            crate::io::write_atomic(path, text.as_bytes())?;
         } else if path.exists() {
             return Err(err(
                 &"exists: pass --resume to continue it, or another --results",
