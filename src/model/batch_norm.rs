@@ -116,7 +116,11 @@ impl FusedBatchNorm for burn::backend::LibTorch {
         let dx = (&dy.tensor - (&dbias / count).view(per_channel))
             .addcmul(&x_hat, &(&dweight / -count).view(per_channel))
             * (&weight.tensor * &inv_std).view(per_channel);
-        (TchTensor::new(dx), TchTensor::new(dweight), TchTensor::new(dbias))
+        (
+            TchTensor::new(dx),
+            TchTensor::new(dweight),
+            TchTensor::new(dbias),
+        )
     }
 }
 

@@ -2,6 +2,8 @@
 
 pub mod backbone;
 #[cfg(feature = "native")]
+// burn marks its LibTorch backend deprecated; here it is an optional training backend.
+#[cfg_attr(feature = "tch", allow(deprecated))]
 pub mod batch_norm;
 pub mod config;
 pub mod interaction;
