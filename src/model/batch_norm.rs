@@ -95,7 +95,8 @@ impl FusedBatchNorm for burn::backend::LibTorch {
     }
 
     // LibTorch exports no CPU kernel for the backward (its `native_batch_norm_backward` is not
-    // in the C API), so this is the closed form in five of its kernels.
+    // in the C API), so this is the closed form, arranged as three passes over the data:
+    // dx = w / std * (dy - mean(dy) - x_hat * mean(dy * x_hat)) = a * dy + b * x + c per channel.
     fn fused_batch_norm_backward(
         dy: FloatTensor<Self>,
         x: FloatTensor<Self>,
@@ -104,18 +105,20 @@ impl FusedBatchNorm for burn::backend::LibTorch {
         var: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
         use burn::backend::libtorch::TchTensor;
+        let (dy, x, mean) = (dy.tensor, x.tensor, mean.tensor);
         let c = weight.tensor.size()[0];
         let per_channel = [1, c, 1, 1];
         let dims: &[i64] = &[0, 2, 3];
-        let count = (x.tensor.numel() as i64 / c) as f64;
+        let count = (x.numel() as i64 / c) as f64;
         let inv_std = (var.tensor + BN_EPS).rsqrt();
-        let x_hat = (&x.tensor - mean.tensor.view(per_channel)) * inv_std.view(per_channel);
-        let dbias = dy.tensor.sum_dim_intlist(dims, false, tch::Kind::Float);
-        let dweight = (&dy.tensor * &x_hat).sum_dim_intlist(dims, false, tch::Kind::Float);
-        // dx = w / std * (dy - mean(dy) - x_hat * mean(dy * x_hat))
-        let dx = (&dy.tensor - (&dbias / count).view(per_channel))
-            .addcmul(&x_hat, &(&dweight / -count).view(per_channel))
-            * (&weight.tensor * &inv_std).view(per_channel);
+        let dbias = dy.sum_dim_intlist(dims, false, tch::Kind::Float);
+        let dy_x = (&dy * &x).sum_dim_intlist(dims, false, tch::Kind::Float);
+        let dweight = (dy_x - &mean * &dbias) * &inv_std;
+        let a = &weight.tensor * &inv_std;
+        let b = -(&a * &inv_std * &dweight) / count;
+        let offset = (&a * (&mean * &inv_std * &dweight - &dbias)) / count;
+        let mut dx = offset.view(per_channel).addcmul(&dy, &a.view(per_channel));
+        let _ = dx.addcmul_(&x, &b.view(per_channel));
         (
             TchTensor::new(dx),
             TchTensor::new(dweight),
