@@ -484,10 +484,21 @@ mod batch_norm_tests {
     }
 
     /// The one-operation training BatchNorm gives the composed formula's output, statistics and
-    /// gradients (through an uneven loss, so every term of the backward counts).
+    /// gradients (through an uneven loss, so every term of the backward counts), on every device
+    /// that runs it.
     #[test]
     fn batch_norm_matches_the_composed_formula() {
-        let device = Device::flex().autodiff();
+        let devices = [
+            Device::flex().autodiff(),
+            #[cfg(feature = "tch")]
+            Device::libtorch().autodiff(),
+        ];
+        for device in devices {
+            batch_norm_matches_on(device);
+        }
+    }
+
+    fn batch_norm_matches_on(device: Device) {
         let (n, c, h, w) = (3, 4, 5, 2);
         let len = n * c * h * w;
         let xs: Vec<f32> = (0..len)
@@ -560,7 +571,7 @@ mod batch_norm_tests {
             ),
         ];
         for (name, diff) in checks {
-            assert!(diff < 1e-5, "{name} differs by {diff}");
+            assert!(diff < 1e-5, "{device:?}: {name} differs by {diff}");
         }
     }
 }

@@ -215,6 +215,28 @@ fn count(x: f64) -> String {
 /// Baselines in greys and browns, apart from the runs' colours.
 const BASELINE: [RGBColor; 2] = [RGBColor(90, 90, 90), RGBColor(170, 110, 80)];
 
+/// Each `(value, label)` as a dashed horizontal line across the samples axis, up to `x_max`.
+fn draw_baselines<X: Ranged<ValueType = f64>, Y: Ranged<ValueType = f64>>(
+    chart: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<X, Y>>,
+    baselines: &[(f64, String)],
+    x_max: f64,
+) -> Result<(), String> {
+    for (i, (value, label)) in baselines.iter().enumerate() {
+        let c = BASELINE[i % BASELINE.len()];
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(1e3, *value), (x_max, *value)],
+                8,
+                5,
+                c.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+    }
+    Ok(())
+}
+
 type Panel<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 fn simb_panel(
@@ -247,19 +269,7 @@ fn simb_panel(
             .label(label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    for (i, (error, label)) in m.baselines.iter().enumerate() {
-        let c = BASELINE[i % BASELINE.len()];
-        chart
-            .draw_series(DashedLineSeries::new(
-                vec![(1e3, *error), (5e7, *error)],
-                8,
-                5,
-                c.stroke_width(2),
-            ))
-            .map_err(e)?
-            .label(label.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-    }
+    draw_baselines(&mut chart, &m.baselines, 5e7)?;
     chart
         .draw_series(
             m.test
@@ -312,19 +322,7 @@ fn phyre_panel(area: &Panel, m: &PhyreCurve) -> Result<(), String> {
         .axis_desc_style((FONT, 15))
         .draw()
         .map_err(e)?;
-    for (i, (auccess, label)) in m.baselines.iter().enumerate() {
-        let c = BASELINE[i % BASELINE.len()];
-        chart
-            .draw_series(DashedLineSeries::new(
-                vec![(1e3, *auccess), (1e7, *auccess)],
-                8,
-                5,
-                c.stroke_width(2),
-            ))
-            .map_err(e)?
-            .label(label.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-    }
+    draw_baselines(&mut chart, &m.baselines, 1e7)?;
     for (i, (n, v, label)) in m.test.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
         chart
