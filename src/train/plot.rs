@@ -215,6 +215,27 @@ fn count(x: f64) -> String {
 /// Baselines in greys and browns, apart from the runs' colours.
 const BASELINE: [RGBColor; 2] = [RGBColor(90, 90, 90), RGBColor(170, 110, 80)];
 
+/// Grid and axes of a panel whose x axis counts training samples.
+fn draw_samples_mesh<X, Y>(
+    chart: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<X, Y>>,
+    y_desc: &str,
+) -> Result<(), String>
+where
+    X: Ranged<ValueType = f64> + plotters::coord::ranged1d::ValueFormatter<f64>,
+    Y: Ranged<ValueType = f64> + plotters::coord::ranged1d::ValueFormatter<f64>,
+{
+    chart
+        .configure_mesh()
+        .x_desc("training samples (log scale)")
+        .y_desc(y_desc)
+        .x_label_formatter(&|x| count(*x))
+        .y_label_formatter(&|y| format!("{y}"))
+        .label_style((FONT, 13))
+        .axis_desc_style((FONT, 15))
+        .draw()
+        .map_err(e)
+}
+
 /// Each `(value, label)` as a dashed horizontal line across the samples axis, up to `x_max`.
 fn draw_baselines<X: Ranged<ValueType = f64>, Y: Ranged<ValueType = f64>>(
     chart: &mut ChartContext<'_, BitMapBackend<'_>, Cartesian2d<X, Y>>,
@@ -251,16 +272,7 @@ fn simb_panel(
         .y_label_area_size(60)
         .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..300.0).log_scale())
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("training samples (log scale)")
-        .y_desc("error x1000, normalised centres (log)")
-        .x_label_formatter(&|x| count(*x))
-        .y_label_formatter(&|y| format!("{y}"))
-        .label_style((FONT, 13))
-        .axis_desc_style((FONT, 15))
-        .draw()
-        .map_err(e)?;
+    draw_samples_mesh(&mut chart, "error x1000, normalised centres (log)")?;
     for (i, (label, val)) in runs.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
         chart
@@ -312,16 +324,7 @@ fn phyre_panel(area: &Panel, m: &PhyreCurve) -> Result<(), String> {
         .y_label_area_size(50)
         .build_cartesian_2d((1e3f64..1e7).log_scale(), 0f64..100.0)
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("training samples (log scale)")
-        .y_desc("AUCCESS x100")
-        .x_label_formatter(&|x| count(*x))
-        .y_label_formatter(&|y| format!("{y}"))
-        .label_style((FONT, 13))
-        .axis_desc_style((FONT, 15))
-        .draw()
-        .map_err(e)?;
+    draw_samples_mesh(&mut chart, "AUCCESS x100")?;
     draw_baselines(&mut chart, &m.baselines, 1e7)?;
     for (i, (n, v, label)) in m.test.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
