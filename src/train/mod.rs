@@ -20,7 +20,6 @@ use crate::data::phyre::{fill_batch as phyre_batch, GenSettings, PhyreSample, Ph
 use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
 use crate::data::{to_device, HostBatch};
 use crate::device::DeviceSpec;
-use crate::model::loss::loss;
 use crate::model::{Rpin, RpinConfig};
 use crate::sim::simb::SimbConfig;
 
@@ -438,29 +437,17 @@ impl Trainer {
                 s.max_iters(),
                 iteration,
             );
-            let (l, position) = if replicas.is_empty() {
-                let (batch, targets) = to_device(&hb, &device);
-                let out = model.forward(&batch, t, true, None)?;
-                let parts = loss(cfg, &out, &targets, iteration, &device)?;
-                let grads = parts.total.backward();
-                adam.step(&mut model, &grads, lr as f32);
-                (
-                    scalar(parts.total.clone().detach()),
-                    scalar(parts.position.detach()),
-                )
-            } else {
-                let split = hb.split(replicas.len() + 1);
-                let main = parallel::Main {
-                    model: &mut model,
-                    device: &device,
-                    pool: main_pool.as_ref(),
-                };
-                let (l, p, grads) =
-                    parallel::parallel_grads(main, &mut replicas, &split, iteration, t)?;
-                adam.step_named(&mut model, &grads, lr as f32);
-                parallel::broadcast(&mut model, &mut replicas);
-                (l, p)
+            // One device is the case of no replicas: the whole batch is part 0.
+            let split = hb.split(replicas.len() + 1);
+            let main = parallel::Main {
+                model: &mut model,
+                device: &device,
+                pool: main_pool.as_ref(),
             };
+            let (l, position, grads) =
+                parallel::parallel_grads(main, &mut replicas, &split, iteration, t)?;
+            adam.step_named(&mut model, &grads, lr as f32);
+            parallel::broadcast(&mut model, &mut replicas);
             if !l.is_finite() {
                 return Err(format!(
                     "loss became {l} at step {step}; stopping (the last checkpoint is intact)"
