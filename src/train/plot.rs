@@ -78,8 +78,9 @@ pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
         root.fill(&WHITE).map_err(e)?;
         let xmax = train.iter().chain(&val).map(|p| p.0).fold(1.0, f64::max);
         let ys: Vec<f64> = train.iter().chain(&val).map(|p| p.1).collect();
-        let ymin = ys.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-9);
-        let ymax = ys.iter().cloned().fold(0.0, f64::max).max(ymin * 10.0);
+        // A margin of a factor 1.5 either way keeps the extreme points off the frame.
+        let ymin = ys.iter().cloned().fold(f64::INFINITY, f64::min).max(1e-9) / 1.5;
+        let ymax = ys.iter().cloned().fold(0.0, f64::max).max(ymin * 10.0) * 1.5;
         let mut chart = ChartBuilder::on(&root)
             .caption("Training curves", (FONT, 22))
             .margin(15)
@@ -91,6 +92,13 @@ pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
             .configure_mesh()
             .x_desc("optimiser step")
             .y_desc("loss / error (log scale)")
+            .x_label_formatter(&|x| {
+                if x.fract() == 0.0 {
+                    format!("{x:.0}")
+                } else {
+                    format!("{x:.1}")
+                }
+            })
             .label_style((FONT, 14))
             .axis_desc_style((FONT, 16))
             .draw()
@@ -101,6 +109,10 @@ pub fn plot_log(log: &Path, out: &Path) -> Result<(), String> {
             .label("training loss")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
         if !val.is_empty() {
+            // Markers as well as the line: a run's first validation is a single point.
+            chart
+                .draw_series(val.iter().map(|&p| Circle::new(p, 4, RED.filled())))
+                .map_err(e)?;
             chart
                 .draw_series(LineSeries::new(val, RED.stroke_width(2)))
                 .map_err(e)?
