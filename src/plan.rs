@@ -371,7 +371,7 @@ fn task_seed(id: &str) -> u64 {
 }
 
 /// [`plan_phyre_task`] over `task_ids`, skipping those in `done`; `on_task` sees each new result
-/// (to save it) with the count of tasks finished. Returns every result, `done` included, in the
+/// (to save it). Returns every result, `done` included, in the
 /// order of `task_ids`.
 #[allow(clippy::too_many_arguments)]
 pub fn plan_phyre(
@@ -383,7 +383,7 @@ pub fn plan_phyre(
     seed: u64,
     device: &Device,
     done: &[PhyreTaskResult],
-    mut on_task: impl FnMut(&PhyreTaskResult, usize) -> Result<(), String>,
+    mut on_task: impl FnMut(&PhyreTaskResult) -> Result<(), String>,
 ) -> Result<Vec<PhyreTaskResult>, String> {
     use crate::sim::phyre::load_tasks;
     let tasks = load_tasks().map_err(|e| e.to_string())?;
@@ -395,7 +395,7 @@ pub fn plan_phyre(
                 let task = tasks.get(id).map_err(|e| e.to_string())?;
                 let r =
                     plan_phyre_task(model, task, id, candidates, attempts, batch, seed, device)?;
-                on_task(&r, out.len() + 1)?;
+                on_task(&r)?;
                 r
             }
         };

@@ -608,7 +608,7 @@ fn plan_phyre(run: &PlanRun, device: &Device) -> Result<String, String> {
         run.seed,
         device,
         &done,
-        |r, _| {
+        |r| {
             bar.inc(1);
             match log.as_mut() {
                 Some(log) => log.append(r),
