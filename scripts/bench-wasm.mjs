@@ -9,7 +9,7 @@ const mod = await import(join(root, "pkg", "rpin.js"));
 await mod.default({ module_or_path: readFileSync(join(root, "pkg", "rpin_bg.wasm")) });
 const reps = Number(process.argv[2] || 5);
 for (const [preset, steps] of [["simb", 20], ["phyre", 10]]) {
-  const t = JSON.parse(mod.benchModel(preset, steps, reps));
+  const t = mod.benchModel(preset, steps, reps);
   console.log(
     `wasm ${preset}: backbone_ms ${t.backbone_ms.toFixed(2)} rollout_step_ms ${t.step_ms.toFixed(2)} rollout_ms ${t.rollout_ms.toFixed(2)} (T=${steps}, batch 1, node ${process.version})`,
   );

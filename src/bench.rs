@@ -63,6 +63,7 @@ pub fn dummy_batch(cfg: &RpinConfig, batch: usize, device: &Device) -> Batch {
     Batch::new(images, &boxes, &vec![1.0; batch * o], o)
 }
 
+#[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct ModelTimes {
     pub backbone_ms: f64,
     pub step_ms: f64,
@@ -221,4 +222,21 @@ pub fn train_times(
         backward_ms: median(b),
         optim_ms: median(o),
     })
+}
+
+/// SimB generation speed (paper config, one thread) over about `secs` seconds, in videos per
+/// second.
+pub fn simb_videos_per_sec(secs: f64) -> f64 {
+    let cfg = crate::sim::simb::SimbConfig::paper();
+    let start = now_ms();
+    let mut n = 0u64;
+    loop {
+        let v = crate::sim::simb::generate(&cfg, crate::sim::simb::video_seed(0xBE9C, n));
+        std::hint::black_box(&v);
+        n += 1;
+        let el = (now_ms() - start) / 1e3;
+        if el >= secs {
+            return n as f64 / el;
+        }
+    }
 }

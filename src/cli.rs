@@ -2,10 +2,71 @@
 //! (range, finiteness), so bad input is one line and exit 2 before any work or write. The upper
 //! bounds keep a typo from asking for more memory or time than any machine here has.
 
-/// Model configurations (`RpinConfig::preset`).
-pub const CONFIGS: [&str; 5] = ["simb", "simb-small", "phyre", "phyre-plan", "phyre-small"];
+use clap::ValueEnum;
+
+use crate::model::RpinConfig;
+
+/// Model configurations ([`RpinConfig::preset`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Config {
+    Simb,
+    SimbSmall,
+    Phyre,
+    PhyrePlan,
+    PhyreSmall,
+}
+
+impl Config {
+    pub fn preset(self) -> RpinConfig {
+        match self {
+            Config::Simb => RpinConfig::simb(),
+            Config::SimbSmall => RpinConfig::simb_small(),
+            Config::Phyre => RpinConfig::phyre(),
+            Config::PhyrePlan => RpinConfig::phyre_plan(),
+            Config::PhyreSmall => RpinConfig::phyre_small(),
+        }
+    }
+}
+
 /// PHYRE evaluation setups of fold 0.
-pub const SETUPS: [&str; 2] = ["ball_within_template", "ball_cross_template"];
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Setup {
+    #[value(name = "ball_within_template")]
+    Within,
+    #[value(name = "ball_cross_template")]
+    Cross,
+}
+
+impl Setup {
+    /// PHYRE's name of the setup.
+    pub fn name(self) -> &'static str {
+        match self {
+            Setup::Within => "ball_within_template",
+            Setup::Cross => "ball_cross_template",
+        }
+    }
+}
+
+/// Templates whose number is even or odd (held-out checks).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Parity {
+    Even,
+    Odd,
+}
+
+/// A PHYRE action `"X,Y,R"` with finite numbers.
+pub fn action(s: &str) -> Result<crate::sim::phyre::Action, String> {
+    let bad = || format!("action {s:?} must be X,Y,R with finite numbers");
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|p| float(p).map(|v| v as f32))
+        .collect::<Result<_, _>>()
+        .map_err(|_| bad())?;
+    match v[..] {
+        [x, y, r] => Ok(crate::sim::phyre::Action::new(x, y, r)),
+        _ => Err(bad()),
+    }
+}
 
 fn int(s: &str) -> Result<u64, String> {
     s.trim()

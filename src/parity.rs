@@ -447,6 +447,39 @@ fn bn_buffers(model: &mut Rpin) -> HashMap<String, Vec<f32>> {
         .collect()
 }
 
+/// The largest difference between the fixture's `prefix*` tensors and ours of the same names
+/// (those in `skip` left out): `(worst, its name, compared, skipped)`.
+fn worst_diff(
+    fixture: &HashMap<String, IoTensor>,
+    prefix: &str,
+    ours: &HashMap<String, Vec<f32>>,
+    skip: &[String],
+) -> Result<(f32, String, usize, usize), String> {
+    let (mut worst, mut worst_name, mut n, mut skipped) = (0f32, String::new(), 0, 0);
+    for (name, t) in fixture {
+        let (Some(key), IoTensor::F32(_, theirs)) = (name.strip_prefix(prefix), t) else {
+            continue;
+        };
+        if skip.iter().any(|z| z == key) {
+            skipped += 1;
+            continue;
+        }
+        let mine = ours
+            .get(key)
+            .ok_or_else(|| format!("the port has no tensor {key}"))?;
+        let d = max_diff(mine, theirs);
+        n += 1;
+        if d > worst || d.is_nan() {
+            worst = d;
+            worst_name = key.to_string();
+        }
+    }
+    if n == 0 {
+        return Err(format!("the fixture holds no {prefix}* tensors"));
+    }
+    Ok((worst, worst_name, n, skipped))
+}
+
 /// Compares BatchNorm running statistics with the fixture's `bn_after.*` tensors.
 fn compare_bn(
     model: &mut Rpin,
@@ -455,27 +488,7 @@ fn compare_bn(
     report: &mut Report,
 ) -> Result<(), String> {
     let ours = bn_buffers(model);
-    let (mut worst, mut worst_name, mut n) = (0f32, String::new(), 0);
-    for (name, t) in fixture {
-        let Some(buf) = name.strip_prefix("bn_after.") else {
-            continue;
-        };
-        let IoTensor::F32(_, theirs) = t else {
-            continue;
-        };
-        let mine = ours
-            .get(buf)
-            .ok_or_else(|| format!("the port has no BatchNorm buffer {buf}"))?;
-        let d = max_diff(mine, theirs);
-        n += 1;
-        if d > worst || d.is_nan() {
-            worst = d;
-            worst_name = buf.to_string();
-        }
-    }
-    if n == 0 {
-        return Err("the fixture holds no bn_after.* tensors".into());
-    }
+    let (worst, worst_name, n, _) = worst_diff(fixture, "bn_after.", &ours, &[])?;
     report.lines.push(format!(
         "batchnorm running stats: {n} buffers, worst {worst_name} max_abs_diff {worst:.3e} (tolerance {tol:.0e})"
     ));
@@ -667,31 +680,7 @@ pub fn run_steps(dir: &Path, inner: &Device) -> Result<Report, String> {
         .into_iter()
         .map(|(n, t)| (n, t.data))
         .collect();
-    let (mut worst, mut worst_name, mut n, mut skipped) = (0f32, String::new(), 0, 0);
-    for (name, t) in &fixture {
-        let Some(p) = name.strip_prefix("param.") else {
-            continue;
-        };
-        let IoTensor::F32(_, theirs) = t else {
-            continue;
-        };
-        if zero_grad.iter().any(|z| z == p) {
-            skipped += 1;
-            continue;
-        }
-        let mine = ours
-            .get(p)
-            .ok_or_else(|| format!("the port has no parameter {p}"))?;
-        let d = max_diff(mine, theirs);
-        n += 1;
-        if d > worst || d.is_nan() {
-            worst = d;
-            worst_name = p.to_string();
-        }
-    }
-    if n == 0 {
-        return Err("steps.safetensors holds no param.* tensors".into());
-    }
+    let (worst, worst_name, n, skipped) = worst_diff(&fixture, "param.", &ours, &zero_grad)?;
     report.lines.push(format!(
         "parameters after {} steps: {n} compared ({skipped} with zero gradient skipped), worst {worst_name} max_abs_diff {worst:.3e} (tolerance 2e-3)",
         steps.len()

@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::data::simb::{fill_batch, SimbSet};
 use crate::data::to_device;
 use crate::model::Rpin;
+use crate::sim::phyre::{Action, PhyreTask, Status, UserBall};
 use crate::sim::simb::{initial_state, simulate, video_seed, SimbConfig, SimbVideo};
 use crate::sim::SimError;
 
@@ -239,6 +240,37 @@ pub fn phyre_inputs(
     crate::model::Batch::new(images, &boxes, &valid, objects)
 }
 
+/// The red balls of `actions` on `task`; an action PHYRE calls invalid is an error naming why.
+pub fn place_balls(task: &PhyreTask, actions: &[Action]) -> Result<Vec<UserBall>, String> {
+    actions
+        .iter()
+        .map(
+            |&a| match crate::sim::phyre::place_ball(task, a).map_err(|e| e.to_string())? {
+                Ok(b) => Ok(b),
+                Err(why) => Err(format!("invalid action: {why}")),
+            },
+        )
+        .collect()
+}
+
+/// The model's inputs for one action on a PHYRE task (batch 1, padded to the model's object
+/// count as in training) and how many objects the scene really has.
+pub fn action_inputs(
+    model: &Rpin,
+    task: &PhyreTask,
+    action: Action,
+) -> Result<(crate::model::Batch, usize), String> {
+    use crate::render::phyre::{rpin_objects, MODEL_SIZE};
+    model.cfg.check_phyre_input(MODEL_SIZE)?;
+    let ball = place_balls(task, &[action])?[0];
+    let objects = rpin_objects(&crate::sim::phyre::scene_with_ball(task, Some(ball))).len();
+    if objects == 0 {
+        return Err("the scene has no object to predict".into());
+    }
+    let batch = phyre_inputs(task, &[ball], model.cfg.max_num_objs, &model.device());
+    Ok((batch, objects.min(model.cfg.max_num_objs)))
+}
+
 /// The classifier's success probability for each ball, `batch` balls per forward pass.
 pub fn score_balls(
     model: &Rpin,
@@ -306,59 +338,170 @@ pub fn phyre_plan_rows(results: &[PhyreTaskResult], attempts: usize) -> Vec<Phyr
     ]
 }
 
+/// One PHYRE task's planning, step by step (the page scores and tries one piece at a time, to
+/// show progress and stop when asked): the first valid candidates of PHYRE's default set,
+/// scored by the classifier in batches, then tried in the simulator in ranked order. Each
+/// candidate is simulated at most once.
+pub struct TaskSolver {
+    task: &'static PhyreTask,
+    candidates: Vec<(Action, UserBall)>,
+    scores: Vec<f32>,
+    verdicts: Vec<Option<bool>>,
+    ranking: Vec<usize>,
+    tried: usize,
+}
+
+/// One simulated attempt of [`TaskSolver::attempt_next`].
+#[derive(Clone, Copy, Debug, serde::Serialize)]
+pub struct Attempt {
+    /// 1-based, as AUCCESS counts.
+    pub attempt: usize,
+    /// Index into the candidates.
+    pub candidate: usize,
+    pub action: [f32; 3],
+    pub score: f32,
+    pub solved: bool,
+    /// The task's AUCCESS if this attempt solves it (the first that does), 0 otherwise.
+    pub auccess: f64,
+}
+
+impl TaskSolver {
+    pub fn new(task: &'static PhyreTask, candidates: usize) -> Result<Self, String> {
+        let candidates = valid_candidates(task, candidates).map_err(|e| e.to_string())?;
+        if candidates.is_empty() {
+            return Err(format!(
+                "task {} has no valid candidate action",
+                task.task_id
+            ));
+        }
+        let n = candidates.len();
+        Ok(TaskSolver {
+            task,
+            candidates,
+            scores: Vec::with_capacity(n),
+            verdicts: vec![None; n],
+            ranking: Vec::new(),
+            tried: 0,
+        })
+    }
+
+    pub fn candidates(&self) -> &[(Action, UserBall)] {
+        &self.candidates
+    }
+
+    /// Scores so far, in candidate order.
+    pub fn scores(&self) -> &[f32] {
+        &self.scores
+    }
+
+    pub fn fully_scored(&self) -> bool {
+        self.scores.len() == self.candidates.len()
+    }
+
+    /// Scores the next `batch` candidates; returns how many are scored.
+    pub fn score_next(
+        &mut self,
+        model: &Rpin,
+        batch: usize,
+        device: &Device,
+    ) -> Result<usize, String> {
+        let from = self.scores.len();
+        let to = (from + batch.max(1)).min(self.candidates.len());
+        let balls: Vec<UserBall> = self.candidates[from..to].iter().map(|c| c.1).collect();
+        let s = score_balls(model, self.task, &balls, balls.len(), device, |_| {})?;
+        self.scores.extend(s);
+        if self.fully_scored() {
+            self.ranking = (0..self.scores.len()).collect();
+            self.ranking
+                .sort_by(|&a, &b| self.scores[b].total_cmp(&self.scores[a]));
+        }
+        Ok(self.scores.len())
+    }
+
+    /// Whether candidate `i` solves the task (simulated once, then remembered).
+    pub fn verdict(&mut self, i: usize) -> Result<bool, String> {
+        if let Some(v) = self.verdicts[i] {
+            return Ok(v);
+        }
+        let out = crate::sim::phyre::simulate(self.task, Some(self.candidates[i].0), 1, false)
+            .map_err(|e| e.to_string())?;
+        let v = out.status == Status::Solved;
+        self.verdicts[i] = Some(v);
+        Ok(v)
+    }
+
+    /// The attempt (1-based) at which `order` first solves the task, within `attempts`.
+    pub fn first_solved(
+        &mut self,
+        order: &[usize],
+        attempts: usize,
+    ) -> Result<Option<usize>, String> {
+        for (k, &i) in order.iter().take(attempts).enumerate() {
+            if self.verdict(i)? {
+                return Ok(Some(k + 1));
+            }
+        }
+        Ok(None)
+    }
+
+    /// Tries the next candidate in the classifier's ranking, as AUCCESS counts: `None` once one
+    /// has solved the task or `attempts` (or every candidate) have been tried. Needs every
+    /// candidate scored.
+    pub fn attempt_next(&mut self, attempts: usize) -> Result<Option<Attempt>, String> {
+        if !self.fully_scored() {
+            return Err("the candidates are not all scored yet".into());
+        }
+        let solved_already =
+            self.tried > 0 && self.verdicts[self.ranking[self.tried - 1]] == Some(true);
+        if solved_already || self.tried >= self.ranking.len().min(attempts) {
+            return Ok(None);
+        }
+        let i = self.ranking[self.tried];
+        self.tried += 1;
+        let solved = self.verdict(i)?;
+        let a = self.candidates[i].0;
+        Ok(Some(Attempt {
+            attempt: self.tried,
+            candidate: i,
+            action: [a.x, a.y, a.r],
+            score: self.scores[i],
+            solved,
+            auccess: if solved {
+                auccess(Some(self.tried), attempts)
+            } else {
+                0.0
+            },
+        }))
+    }
+}
+
 /// Plans one PHYRE task: ranks `candidates` valid actions by the classifier and, beside it, in
 /// a random order seeded by `seed` and the task id; tries each ranking in the simulator in
 /// order, up to `attempts` actions.
 #[allow(clippy::too_many_arguments)]
 pub fn plan_phyre_task(
     model: &Rpin,
-    task: &crate::sim::phyre::PhyreTask,
-    id: &str,
+    task: &'static PhyreTask,
     candidates: usize,
     attempts: usize,
     batch: usize,
     seed: u64,
     device: &Device,
 ) -> Result<PhyreTaskResult, String> {
-    use crate::sim::phyre::{simulate, Status};
     use rand::seq::SliceRandom;
-    let (actions, balls): (Vec<_>, Vec<_>) = valid_candidates(task, candidates)
-        .map_err(|e| e.to_string())?
-        .into_iter()
-        .unzip();
-    if actions.is_empty() {
-        return Err(format!("task {id} has no valid candidate action"));
+    let mut s = TaskSolver::new(task, candidates)?;
+    while !s.fully_scored() {
+        s.score_next(model, batch, device)?;
     }
-    let scores = score_balls(model, task, &balls, batch, device, |_| {})?;
-    let mut by_model: Vec<usize> = (0..actions.len()).collect();
-    by_model.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]));
-    let mut by_chance: Vec<usize> = (0..actions.len()).collect();
-    by_chance.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ task_seed(id)));
-    let mut verdicts: Vec<Option<bool>> = vec![None; actions.len()];
-    let mut first_solved = |order: &[usize]| -> Result<Option<usize>, String> {
-        for (k, &i) in order.iter().take(attempts).enumerate() {
-            let solved = match verdicts[i] {
-                Some(v) => v,
-                None => {
-                    let out =
-                        simulate(task, Some(actions[i]), 1, false).map_err(|e| e.to_string())?;
-                    let v = out.status == Status::Solved;
-                    verdicts[i] = Some(v);
-                    v
-                }
-            };
-            if solved {
-                return Ok(Some(k + 1));
-            }
-        }
-        Ok(None)
-    };
-    let model_first_solved = first_solved(&by_model)?;
-    let random_first_solved = first_solved(&by_chance)?;
+    let by_model = s.ranking.clone();
+    let mut by_chance: Vec<usize> = (0..s.candidates.len()).collect();
+    by_chance.shuffle(&mut ChaCha8Rng::seed_from_u64(
+        seed ^ task_seed(&task.task_id),
+    ));
     Ok(PhyreTaskResult {
-        task: id.to_string(),
-        model_first_solved,
-        random_first_solved,
+        task: task.task_id.clone(),
+        model_first_solved: s.first_solved(&by_model, attempts)?,
+        random_first_solved: s.first_solved(&by_chance, attempts)?,
     })
 }
 
@@ -393,8 +536,7 @@ pub fn plan_phyre(
             Some(r) => r.clone(),
             None => {
                 let task = tasks.get(id).map_err(|e| e.to_string())?;
-                let r =
-                    plan_phyre_task(model, task, id, candidates, attempts, batch, seed, device)?;
+                let r = plan_phyre_task(model, task, candidates, attempts, batch, seed, device)?;
                 on_task(&r)?;
                 r
             }
@@ -498,6 +640,73 @@ impl PhyrePlanLog {
             .and_then(|_| self.file.sync_data())
             .map_err(|e| format!("{}: {e}", self.path.display()))
     }
+}
+
+/// The paper's PHYRE planning protocol, resumable: `settings.tasks` fold-0 test tasks spread
+/// evenly over the split, each planned by [`plan_phyre_task`] (with a progress bar), saved to
+/// `results` as it finishes when given (`resume` skips the tasks it holds). Returns the table
+/// of AUCCESS with random beside the model.
+#[cfg(feature = "native")]
+pub fn phyre_table(
+    model: &Rpin,
+    settings: &PhyrePlanSettings,
+    batch: usize,
+    results: Option<&std::path::Path>,
+    resume: bool,
+    device: &Device,
+) -> Result<String, String> {
+    let test = crate::sim::phyre::fold0(&settings.setup)
+        .map_err(|e| e.to_string())?
+        .test;
+    let n = settings.tasks.min(test.len());
+    let ids: Vec<String> = (0..n).map(|i| test[i * test.len() / n].clone()).collect();
+    let settings = PhyrePlanSettings {
+        tasks: n,
+        ..settings.clone()
+    };
+    let (mut log, done) = match results {
+        Some(path) => {
+            let (log, done) = PhyrePlanLog::open(path, &settings, resume)?;
+            (Some(log), done)
+        }
+        None => (None, Vec::new()),
+    };
+    let bar = crate::io::progress_bar(n, "PHYRE planning", "tasks");
+    let already = ids
+        .iter()
+        .filter(|id| done.iter().any(|r| &r.task == *id))
+        .count();
+    bar.set_position(already as u64);
+    let results = plan_phyre(
+        model,
+        &ids,
+        settings.candidates,
+        settings.attempts,
+        batch,
+        settings.seed,
+        device,
+        &done,
+        |r| {
+            bar.inc(1);
+            log.as_mut().map_or(Ok(()), |log| log.append(r))
+        },
+    )?;
+    bar.finish_and_clear();
+    let mut out = format!(
+        "{} fold 0: AUCCESS x100 over {} attempts, {n} test tasks spread over the split's {}, \
+         {} candidate actions per task (the first valid ones of PHYRE's 10k), model '{}'\n\n\
+         | method | AUCCESS | solved within {} (%) |\n| --- | ---: | ---: |\n",
+        crate::data::phyre::setup_label(&settings.setup),
+        settings.attempts,
+        test.len(),
+        settings.candidates,
+        model.cfg.name,
+        settings.attempts,
+    );
+    for r in phyre_plan_rows(&results, settings.attempts) {
+        out += &format!("| {} | {:.2} | {:.1} |\n", r.name, r.auccess, r.solved);
+    }
+    Ok(out)
 }
 
 #[cfg(test)]

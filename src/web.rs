@@ -1,6 +1,7 @@
-//! The page's wasm surface: thin wrappers over [`crate::sim`], [`crate::render`] and
-//! [`crate::model`]. Every failure comes back to JavaScript as an `Error` with a message; inputs
-//! are checked here so that nothing below can panic on them.
+//! The page's wasm surface: checks what JavaScript passes, calls [`crate::sim`],
+//! [`crate::render`], [`crate::data`], [`crate::model`] and [`crate::plan`], and returns
+//! serde-derived results (through serde-wasm-bindgen) or flat `Float32Array`s. Every failure
+//! comes back as an `Error` with a message, so nothing below can panic on the page's input.
 //!
 //! Flat layouts (all `f32`, pixels of the 64x64 table, `[x, y]` per ball):
 //! * a state is `[x0, y0, x1, y1, ...]` (one pair per ball);
@@ -11,14 +12,17 @@ use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::rc::Rc;
 
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use js_sys::{Float32Array, Promise, Uint8ClampedArray};
+use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
-use crate::data::simb::norm_centre_to_px;
-use crate::model::{weights, Batch, Rpin, RpinConfig};
-use crate::render::{ball_colour, render_simb, render_simb_f32, simb_boxes};
-use crate::sim::simb::{self, SimbConfig, SimbVideo};
+use crate::model::{weights, Rpin, RpinConfig};
+use crate::plan::{Attempt, TaskSolver};
+use crate::render::phyre::{model_box_to_scene, predicted_box_to_scene, rpin_objects};
+use crate::render::{ball_colour, render_simb};
+use crate::sim::phyre::{self as phyre, Action, PhyreTask, UserBall};
+use crate::sim::simb::{self, SimbConfig};
 
 /// Fewest and most balls the page's SimB table takes.
 pub const MIN_BALLS: usize = 2;
@@ -29,6 +33,12 @@ pub const MAX_STEPS: usize = 200;
 
 fn err(msg: impl std::fmt::Display) -> JsValue {
     js_sys::Error::new(&msg.to_string()).into()
+}
+
+fn to_js<T: Serialize>(value: &T) -> Result<JsValue, JsValue> {
+    value
+        .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+        .map_err(err)
 }
 
 thread_local! {
@@ -73,6 +83,9 @@ pub fn has_webgpu() -> bool {
     cfg!(feature = "webgpu")
 }
 
+// ---------------------------------------------------------------------------------------------
+// SimB.
+
 fn simb_cfg(balls: usize, frames: usize) -> Result<SimbConfig, JsValue> {
     if !(MIN_BALLS..=MAX_BALLS).contains(&balls) {
         return Err(err(format!(
@@ -89,6 +102,16 @@ fn simb_cfg(balls: usize, frames: usize) -> Result<SimbConfig, JsValue> {
     Ok(cfg)
 }
 
+fn check_steps(steps: usize) -> Result<(), JsValue> {
+    if steps == 0 || steps > MAX_STEPS {
+        return Err(err(format!(
+            "steps must be in 1..={MAX_STEPS}, got {steps}"
+        )));
+    }
+    Ok(())
+}
+
+/// `[x, y]` pairs of a flat state of `balls` balls, all finite.
 fn pairs(flat: &[f32], balls: usize, what: &str) -> Result<Vec<[f32; 2]>, JsValue> {
     if flat.len() != 2 * balls {
         return Err(err(format!(
@@ -103,43 +126,41 @@ fn pairs(flat: &[f32], balls: usize, what: &str) -> Result<Vec<[f32; 2]>, JsValu
     Ok(flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
 }
 
-fn flatten(video: &SimbVideo) -> Vec<f32> {
-    video
-        .positions
-        .iter()
-        .flatten()
-        .flatten()
-        .copied()
-        .collect()
+/// A random SimB table as the paper draws it; `velocity` is the paper's random strike of ball
+/// `cue`.
+#[derive(Serialize)]
+struct SimbScene {
+    balls: usize,
+    seed: u32,
+    width: u32,
+    height: u32,
+    radius: Vec<f32>,
+    positions: Vec<[f32; 2]>,
+    cue: usize,
+    velocity: [f32; 2],
+    colours: Vec<[f32; 3]>,
+    speeds: Vec<f32>,
+    max_speed: f32,
 }
 
-/// A random SimB table as the paper draws it, as JSON:
-/// `{"balls", "seed", "width", "height", "radius": [..], "positions": [[x, y], ..],
-///   "cue": k, "velocity": [vx, vy], "colours": [[r, g, b], ..], "max_speed"}`.
-/// `velocity` is the paper's random strike of ball `cue`.
 #[wasm_bindgen(js_name = simbScene)]
-pub fn simb_scene(balls: usize, seed: u32) -> Result<String, JsValue> {
+pub fn simb_scene(balls: usize, seed: u32) -> Result<JsValue, JsValue> {
     let cfg = simb_cfg(balls, 1)?;
-    let (pos, vel) = simb::initial_state(&cfg, seed as u64).map_err(err)?;
-    let cue = vel
-        .iter()
-        .position(|v| v[0] != 0.0 || v[1] != 0.0)
-        .unwrap_or(0);
-    let colours: Vec<[f32; 3]> = (0..balls).map(ball_colour).collect();
-    Ok(serde_json::json!({
-        "balls": balls,
-        "seed": seed,
-        "width": cfg.width,
-        "height": cfg.height,
-        "radius": cfg.radius,
-        "positions": pos,
-        "cue": cue,
-        "velocity": vel[cue],
-        "colours": colours,
-        "speeds": cfg.speeds,
-        "max_speed": cfg.max_speed(),
+    let (positions, vel) = simb::initial_state(&cfg, seed as u64).map_err(err)?;
+    let cue = simb::struck_ball(&vel);
+    to_js(&SimbScene {
+        balls,
+        seed,
+        width: cfg.width,
+        height: cfg.height,
+        radius: cfg.radius.clone(),
+        positions,
+        cue,
+        velocity: vel[cue],
+        colours: (0..balls).map(ball_colour).collect(),
+        speeds: cfg.speeds.clone(),
+        max_speed: cfg.max_speed(),
     })
-    .to_string())
 }
 
 /// Simulates `frames` frames (frame 0 = the start) from flat positions and velocities; returns
@@ -155,7 +176,14 @@ pub fn simb_simulate(
     let p = pairs(positions, balls, "positions")?;
     let v = pairs(velocities, balls, "velocities")?;
     let video = simb::simulate(&cfg, &p, &v).map_err(err)?;
-    Ok(Float32Array::from(flatten(&video).as_slice()))
+    let flat: Vec<f32> = video
+        .positions
+        .iter()
+        .flatten()
+        .flatten()
+        .copied()
+        .collect();
+    Ok(Float32Array::from(flat.as_slice()))
 }
 
 /// The model's view of one state: the 64x64 frame as RGBA bytes (for an `ImageData`).
@@ -163,13 +191,10 @@ pub fn simb_simulate(
 pub fn simb_frame_rgba(positions: &[f32]) -> Result<Uint8ClampedArray, JsValue> {
     let balls = positions.len() / 2;
     let cfg = simb_cfg(balls, 1)?;
-    let p = pairs(positions, balls, "positions")?;
-    let rgb = render_simb(&cfg, &p);
-    let mut rgba = Vec::with_capacity(rgb.len() / 3 * 4);
-    for px in rgb.chunks_exact(3) {
-        rgba.extend_from_slice(&[px[0], px[1], px[2], 255]);
-    }
-    Ok(Uint8ClampedArray::from(rgba.as_slice()))
+    let rgb = render_simb(&cfg, &pairs(positions, balls, "positions")?);
+    Ok(Uint8ClampedArray::from(
+        crate::render::rgb_to_rgba(&rgb).as_slice(),
+    ))
 }
 
 /// FNV-1a hash (hex) of the video generated from `seed` with `balls` balls and the paper's
@@ -181,9 +206,158 @@ pub fn simb_trajectory_hash(balls: usize, seed: u32) -> Result<String, JsValue> 
     Ok(format!("{:016x}", simb::trajectory_hash(&video)))
 }
 
-fn preset(name: &str) -> Result<RpinConfig, JsValue> {
-    RpinConfig::preset(name).map_err(err)
+// ---------------------------------------------------------------------------------------------
+// PHYRE (ball tier). Scene coordinates: pixels of the 256x256 scene, y up, as the sandbox.
+
+fn phyre_task(task_id: &str) -> Result<&'static PhyreTask, JsValue> {
+    phyre::load_tasks().map_err(err)?.get(task_id).map_err(err)
 }
+
+fn phyre_action(x: f32, y: f32, r: f32) -> Result<Action, JsValue> {
+    if !(x.is_finite() && y.is_finite() && r.is_finite()) {
+        return Err(err(format!("action ({x}, {y}, {r}) is not finite")));
+    }
+    Ok(Action::new(x, y, r))
+}
+
+#[derive(Serialize)]
+struct TemplateInfo<'a> {
+    id: &'a str,
+    description: &'a str,
+    tasks: Vec<&'a str>,
+}
+
+#[derive(Serialize)]
+struct TaskList<'a> {
+    templates: Vec<TemplateInfo<'a>>,
+    size: usize,
+}
+
+/// Every ball-tier task, by template.
+#[wasm_bindgen(js_name = phyreTasks)]
+pub fn phyre_tasks() -> Result<JsValue, JsValue> {
+    let set = phyre::load_tasks().map_err(err)?;
+    let templates = set
+        .templates
+        .iter()
+        .map(|t| TemplateInfo {
+            id: &t.id,
+            description: &t.description,
+            tasks: set
+                .template_tasks(&t.id)
+                .map(|x| x.task_id.as_str())
+                .collect(),
+        })
+        .collect();
+    to_js(&TaskList {
+        templates,
+        size: phyre::SCENE_SIZE,
+    })
+}
+
+#[derive(Serialize)]
+struct SceneView {
+    #[serde(flatten)]
+    task: &'static PhyreTask,
+    size: usize,
+    red: phyre::Color,
+}
+
+/// One task for drawing: its bodies (shapes in body coordinates) and goal.
+#[wasm_bindgen(js_name = phyreScene)]
+pub fn phyre_scene(task_id: &str) -> Result<JsValue, JsValue> {
+    to_js(&SceneView {
+        task: phyre_task(task_id)?,
+        size: phyre::SCENE_SIZE,
+        red: phyre::Color::Red,
+    })
+}
+
+#[derive(Serialize)]
+struct Placement {
+    valid: bool,
+    ball: Option<UserBall>,
+    reason: Option<String>,
+}
+
+/// Where an action (`x`, `y`, `r` in [0, 1]) puts the red ball, or why it cannot go there.
+#[wasm_bindgen(js_name = phyreBall)]
+pub fn phyre_ball(task_id: &str, x: f32, y: f32, r: f32) -> Result<JsValue, JsValue> {
+    let t = phyre_task(task_id)?;
+    let placed = phyre::place_ball(t, phyre_action(x, y, r)?).map_err(err)?;
+    to_js(&Placement {
+        valid: placed.is_ok(),
+        ball: placed.ok(),
+        reason: placed.err().map(|i| i.to_string()),
+    })
+}
+
+#[derive(Default, Serialize)]
+struct SimulationView {
+    status: String,
+    reason: Option<String>,
+    ball: Option<UserBall>,
+    steps: usize,
+    stride: usize,
+    /// `[x, y, angle]` per body, one frame per `stride` steps (frame 0: after one step).
+    frames: Vec<Vec<f64>>,
+    /// Body index of each RPIN object.
+    objects: Vec<usize>,
+    /// RPIN's boxes `[x1, y1, x2, y2]` per object in scene pixels at 1 fps.
+    boxes: Vec<Vec<[f32; 4]>>,
+}
+
+/// Simulates an action, recording a frame every `stride` steps (`stride` divides 60).
+#[wasm_bindgen(js_name = phyreSimulate)]
+pub fn phyre_simulate(
+    task_id: &str,
+    x: f32,
+    y: f32,
+    r: f32,
+    stride: usize,
+) -> Result<JsValue, JsValue> {
+    let t = phyre_task(task_id)?;
+    let a = phyre_action(x, y, r)?;
+    if stride == 0 || 60 % stride != 0 {
+        return Err(err(format!("stride must divide 60, got {stride}")));
+    }
+    if let Err(i) = phyre::place_ball(t, a).map_err(err)? {
+        return to_js(&SimulationView {
+            status: phyre::Status::InvalidInput.to_string(),
+            reason: Some(i.to_string()),
+            stride,
+            ..Default::default()
+        });
+    }
+    let out = phyre::simulate(t, Some(a), stride, true).map_err(err)?;
+    let (mut objects, mut boxes) = (Vec::new(), Vec::new());
+    for k in (0..out.frames.len()).step_by(60 / stride) {
+        let objs = rpin_objects(&out.posed_bodies(t, k).map_err(err)?);
+        objects = objs.iter().map(|o| o.body_index).collect();
+        boxes.push(
+            objs.iter()
+                .map(|o| model_box_to_scene(o.box_xyxy))
+                .collect(),
+        );
+    }
+    to_js(&SimulationView {
+        status: out.status.to_string(),
+        reason: None,
+        ball: out.user_ball,
+        steps: out.steps_simulated,
+        stride,
+        frames: out
+            .frames
+            .iter()
+            .map(|f| f.bodies.iter().flat_map(|b| [b.x, b.y, b.angle]).collect())
+            .collect(),
+        objects,
+        boxes,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Models.
 
 struct Inner {
     model: Rpin,
@@ -196,11 +370,10 @@ pub struct Model {
     inner: Rc<Inner>,
 }
 
-fn load(bytes: &[u8], preset_name: &str, device: &Device) -> Result<Rpin, JsValue> {
-    let want = if preset_name.is_empty() {
-        None
-    } else {
-        Some(preset(preset_name)?)
+fn load(bytes: &[u8], preset: &str, device: &Device) -> Result<Rpin, JsValue> {
+    let want = match preset {
+        "" => None,
+        name => Some(RpinConfig::preset(name).map_err(err)?),
     };
     if bytes.is_empty() {
         return Err(err("the weights file is empty"));
@@ -236,6 +409,30 @@ async fn webgpu_device() -> Result<Device, JsValue> {
         .map_err(|e| err(format!("WebGPU: {e}")))?;
     WEBGPU.with(|w| *w.borrow_mut() = Some(device.clone()));
     Ok(device)
+}
+
+/// A tensor's values on the host, read without blocking (WebGPU maps its buffers
+/// asynchronously).
+async fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, JsValue> {
+    let v = t
+        .into_data_async()
+        .await
+        .map_err(|e| err(format!("reading the prediction failed: {e:?}")))?
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| err(format!("the prediction has an unexpected type: {e:?}")))?;
+    match v.iter().find(|x| !x.is_finite()) {
+        Some(bad) => Err(err(format!("the model produced {bad}"))),
+        None => Ok(v),
+    }
+}
+
+/// A PHYRE prediction, less its boxes (a `Float32Array` set beside).
+#[derive(Serialize)]
+struct PhyrePrediction {
+    /// The success probability, or NaN (as `null`) without a classifier.
+    score: f32,
+    objects: usize,
 }
 
 #[wasm_bindgen]
@@ -280,10 +477,10 @@ impl Model {
         self.inner.backend.into()
     }
 
-    /// The model config as JSON.
-    #[wasm_bindgen(js_name = configJson)]
-    pub fn config_json(&self) -> String {
-        serde_json::to_string(&self.inner.model.cfg).unwrap_or_default()
+    /// The model config.
+    #[wasm_bindgen(getter)]
+    pub fn config(&self) -> Result<JsValue, JsValue> {
+        to_js(&self.inner.model.cfg)
     }
 
     /// History frames the model reads (k).
@@ -297,377 +494,41 @@ impl Model {
     #[wasm_bindgen(js_name = predictSimb)]
     pub fn predict_simb(&self, history: &[f32], balls: usize, steps: usize) -> Promise {
         let inner = self.inner.clone();
-        let prepared = simb_outputs(&inner.model, history, balls, steps);
+        let queued = simb_forward(&inner.model, history, balls, steps);
         wasm_bindgen_futures::future_to_promise(async move {
-            let (boxes, w, h) = prepared?;
-            let data = boxes
-                .into_data_async()
-                .await
-                .map_err(|e| err(format!("reading the prediction failed: {e:?}")))?;
-            let v = data
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .map_err(|e| err(format!("prediction has an unexpected type: {e:?}")))?;
-            let mut out = Vec::with_capacity(v.len() / 2);
-            for b in v.chunks_exact(4) {
-                out.extend(norm_centre_to_px([b[0], b[1], b[2], b[3]], w, h));
-            }
-            if let Some(bad) = out.iter().find(|x| !x.is_finite()) {
-                return Err(err(format!("the model produced {bad}")));
-            }
+            let (boxes, cfg) = queued?;
+            let centres = crate::data::simb::box_centres_px(&host(boxes).await?, &cfg);
             drop(inner);
-            Ok(Float32Array::from(out.as_slice()).into())
+            Ok(Float32Array::from(centres.as_slice()).into())
         })
     }
-}
 
-/// Checks the inputs and queues the forward pass: `([1, T, O, 4] boxes, width, height)`.
-fn simb_outputs(
-    model: &Rpin,
-    history: &[f32],
-    balls: usize,
-    steps: usize,
-) -> Result<(Tensor<4>, f32, f32), JsValue> {
-    let mcfg = &model.cfg;
-    let k = mcfg.input_size;
-    let sim = simb_cfg(balls, 1)?;
-    let (w, h) = (sim.width as usize, sim.height as usize);
-    if mcfg.image_channels != 3 || mcfg.input_width != w || mcfg.input_height != h {
-        return Err(err(format!(
-            "the model takes {}x{}x{} images, not a SimB table ({w}x{h}x3)",
-            mcfg.input_width, mcfg.input_height, mcfg.image_channels
-        )));
-    }
-    if steps == 0 || steps > MAX_STEPS {
-        return Err(err(format!(
-            "steps must be in 1..={MAX_STEPS}, got {steps}"
-        )));
-    }
-    if history.len() != k * balls * 2 {
-        return Err(err(format!(
-            "history has {} numbers, expected {k} frames x {balls} balls x 2 = {}",
-            history.len(),
-            k * balls * 2
-        )));
-    }
-    let mut images = Vec::with_capacity(k * 3 * w * h);
-    let mut boxes = Vec::with_capacity(k * balls * 4);
-    for t in 0..k {
-        let p = pairs(
-            &history[t * balls * 2..(t + 1) * balls * 2],
-            balls,
-            &format!("history frame {t}"),
-        )?;
-        if let Some(q) = p
-            .iter()
-            .find(|q| q[0] < -8.0 || q[1] < -8.0 || q[0] > w as f32 + 8.0 || q[1] > h as f32 + 8.0)
-        {
-            return Err(err(format!(
-                "history frame {t}: ball at {q:?} is off the table"
-            )));
-        }
-        images.extend(render_simb_f32(&sim, &p));
-        boxes.extend(simb_boxes(&sim, &p).into_iter().flatten());
-    }
-    let device = model.device();
-    let images = Tensor::<5>::from_data(TensorData::new(images, [1, k, 3, h, w]), &device);
-    let valid = vec![1.0f32; balls];
-    let batch = Batch::new(images, &boxes, &valid, balls);
-    let out = model.forward(&batch, steps, false, None).map_err(err)?;
-    Ok((out.boxes, w as f32, h as f32))
-}
-
-// ---------------------------------------------------------------------------------------------
-// PHYRE (ball tier). Scene coordinates: pixels of the 256x256 scene, y up, as the sandbox.
-
-use crate::render::phyre::{rpin_objects, MODEL_SIZE};
-use crate::sim::phyre::{self as phyre, Action, Invalid, PhyreTask, Shape, Status};
-
-fn phyre_task(task_id: &str) -> Result<&'static PhyreTask, JsValue> {
-    phyre::load_tasks().map_err(err)?.get(task_id).map_err(err)
-}
-
-fn phyre_action(x: f32, y: f32, r: f32) -> Result<Action, JsValue> {
-    if !(x.is_finite() && y.is_finite() && r.is_finite()) {
-        return Err(err(format!("action ({x}, {y}, {r}) is not finite")));
-    }
-    Ok(Action::new(x, y, r))
-}
-
-/// 128-px model box (y up) to scene pixels (y up).
-fn model_box_to_scene(b: [f32; 4]) -> [f32; 4] {
-    let k = (phyre::SCENE_SIZE - 1) as f32 / (MODEL_SIZE - 1) as f32;
-    [b[0] * k, b[1] * k, b[2] * k, b[3] * k]
-}
-
-/// Every ball-tier task, as JSON `{"templates": [{"id", "description", "tasks": [id, ..]}]}`.
-#[wasm_bindgen(js_name = phyreTasks)]
-pub fn phyre_tasks() -> Result<String, JsValue> {
-    let set = phyre::load_tasks().map_err(err)?;
-    let templates: Vec<serde_json::Value> = set
-        .templates
-        .iter()
-        .map(|t| {
-            let ids: Vec<&str> = set
-                .template_tasks(&t.id)
-                .map(|x| x.task_id.as_str())
-                .collect();
-            serde_json::json!({"id": t.id, "description": t.description, "tasks": ids})
-        })
-        .collect();
-    Ok(serde_json::json!({ "templates": templates, "size": phyre::SCENE_SIZE }).to_string())
-}
-
-/// One task for drawing, as JSON: `{"id", "description", "goal": [b1, b2], "solvable",
-/// "bodies": [{"color": [r, g, b], "dynamic", "wall", "position", "angle",
-/// "shapes": [{"circle": r} | {"polygon": [[x, y], ..]}]}]}`.
-#[wasm_bindgen(js_name = phyreScene)]
-pub fn phyre_scene(task_id: &str) -> Result<String, JsValue> {
-    let t = phyre_task(task_id)?;
-    let bodies: Vec<serde_json::Value> = t
-        .bodies
-        .iter()
-        .map(|b| {
-            let shapes: Vec<serde_json::Value> = b
-                .shapes
-                .iter()
-                .map(|s| match s {
-                    Shape::Circle { radius } => serde_json::json!({ "circle": radius }),
-                    Shape::Polygon { vertices } => serde_json::json!({ "polygon": vertices }),
-                })
-                .collect();
-            serde_json::json!({
-                "color": b.color.rgb(), "dynamic": b.dynamic, "wall": b.is_wall,
-                "position": b.position, "angle": b.angle, "shapes": shapes,
-            })
-        })
-        .collect();
-    Ok(serde_json::json!({
-        "id": t.task_id, "template": t.template_id, "description": t.description,
-        "goal": [t.goal.body1, t.goal.body2], "solvable": t.has_solutions,
-        "bodies": bodies, "size": phyre::SCENE_SIZE, "red": phyre::Color::Red.rgb(),
-    })
-    .to_string())
-}
-
-fn invalid_reason(i: Invalid) -> String {
-    match i {
-        Invalid::OutOfRange => "the action is outside [0, 1]".into(),
-        Invalid::OutsideScene => "the ball does not fit inside the scene".into(),
-        Invalid::Occludes(k) => format!("the ball overlaps body {k}"),
-    }
-}
-
-/// Where an action (`x`, `y`, `r` in [0, 1]) puts the red ball, as JSON
-/// `{"valid": true, "ball": {"x", "y", "radius"}}` or `{"valid": false, "reason"}`.
-#[wasm_bindgen(js_name = phyreBall)]
-pub fn phyre_ball(task_id: &str, x: f32, y: f32, r: f32) -> Result<String, JsValue> {
-    let t = phyre_task(task_id)?;
-    Ok(
-        match phyre::place_ball(t, phyre_action(x, y, r)?).map_err(err)? {
-            Ok(b) => {
-                serde_json::json!({"valid": true, "ball": {"x": b.x, "y": b.y, "radius": b.radius}})
-            }
-            Err(i) => serde_json::json!({"valid": false, "reason": invalid_reason(i)}),
-        }
-        .to_string(),
-    )
-}
-
-/// Simulates an action, as JSON: `{"status": "solved" | "not solved" | "invalid", "reason"?,
-/// "ball", "steps", "stride", "frames": [[x, y, angle, ..] per body, one per `stride` steps],
-/// "objects": [body index, ..], "boxes": [[[x1, y1, x2, y2] per object] at 1 fps]}`; frame 0 is
-/// the state after one step, boxes are RPIN's (frame 0, then every 60 steps) in scene pixels.
-#[wasm_bindgen(js_name = phyreSimulate)]
-pub fn phyre_simulate(
-    task_id: &str,
-    x: f32,
-    y: f32,
-    r: f32,
-    stride: usize,
-) -> Result<String, JsValue> {
-    let t = phyre_task(task_id)?;
-    let a = phyre_action(x, y, r)?;
-    if stride == 0 || 60 % stride != 0 {
-        return Err(err(format!("stride must divide 60, got {stride}")));
-    }
-    if let Err(i) = phyre::place_ball(t, a).map_err(err)? {
-        return Ok(
-            serde_json::json!({"status": "invalid", "reason": invalid_reason(i)}).to_string(),
-        );
-    }
-    let out = phyre::simulate(t, Some(a), stride, true).map_err(err)?;
-    let frames: Vec<Vec<f64>> = out
-        .frames
-        .iter()
-        .map(|f| f.bodies.iter().flat_map(|b| [b.x, b.y, b.angle]).collect())
-        .collect();
-    let per_second = 60 / stride;
-    let mut boxes = Vec::new();
-    let mut objects = Vec::new();
-    for k in (0..out.frames.len()).step_by(per_second) {
-        let posed = out.posed_bodies(t, k).map_err(err)?;
-        let objs = rpin_objects(&posed);
-        objects = objs.iter().map(|o| o.body_index).collect();
-        boxes.push(
-            objs.iter()
-                .map(|o| model_box_to_scene(o.box_xyxy))
-                .collect::<Vec<_>>(),
-        );
-    }
-    let status = match out.status {
-        Status::Solved => "solved",
-        Status::NotSolved => "not solved",
-        Status::InvalidInput => "invalid",
-    };
-    Ok(serde_json::json!({
-        "status": status, "steps": out.steps_simulated, "stride": stride,
-        "ball": out.user_ball.map(|b| serde_json::json!({"x": b.x, "y": b.y, "radius": b.radius})),
-        "frames": frames, "objects": objects, "boxes": boxes,
-    })
-    .to_string())
-}
-
-/// Checks a PHYRE input and queues the forward pass: `(boxes [1, T, O, 4], score, objects)`.
-fn phyre_outputs(
-    model: &Rpin,
-    task_id: &str,
-    a: Action,
-    steps: usize,
-) -> Result<(Tensor<4>, Option<Tensor<1>>, usize), JsValue> {
-    let c = &model.cfg;
-    if c.image_channels != 3
-        || c.input_width != MODEL_SIZE
-        || c.input_height != MODEL_SIZE
-        || c.input_size != 1
-    {
-        return Err(err(format!(
-            "the model ({}) is not a PHYRE model (128x128 input, one history frame)",
-            c.name
-        )));
-    }
-    if steps == 0 || steps > MAX_STEPS {
-        return Err(err(format!(
-            "steps must be in 1..={MAX_STEPS}, got {steps}"
-        )));
-    }
-    let t = phyre_task(task_id)?;
-    let ball = match phyre::place_ball(t, a).map_err(err)? {
-        Ok(b) => b,
-        Err(i) => return Err(err(format!("invalid action: {}", invalid_reason(i)))),
-    };
-    let objects = rpin_objects(&phyre::scene_with_ball(t, Some(ball))).len();
-    if objects == 0 {
-        return Err(err("the scene has no object to predict"));
-    }
-    // Padded to the model's object count, as in training.
-    let batch = crate::plan::phyre_inputs(t, &[ball], c.max_num_objs, &model.device());
-    let out = model.forward(&batch, steps, false, None).map_err(err)?;
-    Ok((out.boxes, out.score, objects.min(c.max_num_objs)))
-}
-
-#[wasm_bindgen]
-impl Model {
-    /// Predicts a PHYRE rollout for an action; resolves to `{boxes: Float32Array}` (`steps` x
-    /// objects x `[x1, y1, x2, y2]` in scene pixels, y up, objects in `phyreSimulate` order)
-    /// and `score` (the success probability, or NaN without a classifier).
+    /// Predicts a PHYRE rollout for an action; resolves to `{boxes: Float32Array, score,
+    /// objects}`: `steps` x objects x `[x1, y1, x2, y2]` in scene pixels, y up, objects in
+    /// `phyreSimulate` order; `score` the success probability (NaN without a classifier).
     #[wasm_bindgen(js_name = predictPhyre)]
     pub fn predict_phyre(&self, task_id: &str, x: f32, y: f32, r: f32, steps: usize) -> Promise {
         let inner = self.inner.clone();
-        let prepared =
-            phyre_action(x, y, r).and_then(|a| phyre_outputs(&inner.model, task_id, a, steps));
+        let queued = phyre_forward(&inner.model, task_id, x, y, r, steps);
         wasm_bindgen_futures::future_to_promise(async move {
-            let (boxes, score, objects) = prepared?;
-            let read = |e: burn::tensor::ExecutionError| {
-                err(format!("reading the prediction failed: {e:?}"))
-            };
-            let v = boxes
-                .into_data_async()
-                .await
-                .map_err(read)?
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .map_err(|e| err(format!("{e:?}")))?;
-            let o = v.len() / (4 * steps.max(1));
-            let mut out = Vec::with_capacity(steps * objects * 4);
-            for t in 0..steps {
-                for i in 0..objects {
-                    let b = &v[(t * o + i) * 4..(t * o + i) * 4 + 4];
-                    // Normalised (xc, yc, w, h) in the 128-px model frame -> scene xyxy.
-                    let s = MODEL_SIZE as f32;
-                    let (xc, yc, w, h) = (b[0] * s, b[1] * s, b[2] * s, b[3] * s);
-                    out.extend(model_box_to_scene([
-                        xc - 0.5 * (w - 1.0),
-                        yc - 0.5 * (h - 1.0),
-                        xc + 0.5 * (w - 1.0),
-                        yc + 0.5 * (h - 1.0),
-                    ]));
-                }
-            }
-            if let Some(bad) = out.iter().find(|x| !x.is_finite()) {
-                return Err(err(format!("the model produced {bad}")));
-            }
+            let (boxes, score, objects) = queued?;
+            let v = host(boxes).await?;
+            let o = v.len() / (4 * steps);
+            let boxes: Vec<f32> = (0..steps)
+                .flat_map(|t| (0..objects).map(move |i| (t * o + i) * 4))
+                .flat_map(|at| predicted_box_to_scene([v[at], v[at + 1], v[at + 2], v[at + 3]]))
+                .collect();
             let score = match score {
-                Some(s) => s
-                    .into_data_async()
-                    .await
-                    .map_err(read)?
-                    .convert::<f32>()
-                    .try_into_vec::<f32>()
-                    .map_err(|e| err(format!("{e:?}")))?
-                    .first()
-                    .copied()
-                    .unwrap_or(f32::NAN),
+                Some(s) => host(s).await?.first().copied().unwrap_or(f32::NAN),
                 None => f32::NAN,
             };
-            let result = js_sys::Object::new();
-            js_sys::Reflect::set(
-                &result,
-                &"boxes".into(),
-                &Float32Array::from(out.as_slice()),
-            )?;
-            js_sys::Reflect::set(&result, &"score".into(), &JsValue::from_f64(score as f64))?;
-            js_sys::Reflect::set(
-                &result,
-                &"objects".into(),
-                &JsValue::from_f64(objects as f64),
-            )?;
             drop(inner);
-            Ok(result.into())
+            let result = to_js(&PhyrePrediction { score, objects })?;
+            js_sys::Reflect::set(&result, &"boxes".into(), &Float32Array::from(&boxes[..]))?;
+            Ok(result)
         })
     }
-}
 
-/// The first `n` valid candidate actions of PHYRE's default set on a task, flat
-/// `[x, y, r, ball x, ball y, ball radius]` per action (the action in [0, 1], the ball in scene
-/// pixels).
-#[wasm_bindgen(js_name = phyreCandidates)]
-pub fn phyre_candidates(task_id: &str, n: usize) -> Result<Float32Array, JsValue> {
-    let t = phyre_task(task_id)?;
-    let out: Vec<f32> = crate::plan::valid_candidates(t, n)
-        .map_err(err)?
-        .into_iter()
-        .flat_map(|(a, b)| [a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32])
-        .collect();
-    Ok(Float32Array::from(out.as_slice()))
-}
-
-/// PHYRE's verdict on an action, without recording frames: `"solved"`, `"not solved"` or
-/// `"invalid"`.
-#[wasm_bindgen(js_name = phyreStatus)]
-pub fn phyre_status(task_id: &str, x: f32, y: f32, r: f32) -> Result<String, JsValue> {
-    let t = phyre_task(task_id)?;
-    let out = phyre::simulate(t, Some(phyre_action(x, y, r)?), 60, false).map_err(err)?;
-    Ok(match out.status {
-        Status::Solved => "solved",
-        Status::NotSolved => "not solved",
-        Status::InvalidInput => "invalid",
-    }
-    .into())
-}
-
-#[wasm_bindgen]
-impl Model {
     /// The success classifier's probability for each action of `actions` (flat `[x, y, r]`
     /// triples, all valid on the task), in one batch.
     #[wasm_bindgen(js_name = scorePhyre)]
@@ -676,13 +537,11 @@ impl Model {
         if actions.len() % 3 != 0 {
             return Err(err("actions must be [x, y, r] triples"));
         }
-        let mut balls = Vec::with_capacity(actions.len() / 3);
-        for c in actions.chunks_exact(3) {
-            match phyre::place_ball(t, phyre_action(c[0], c[1], c[2])?).map_err(err)? {
-                Ok(b) => balls.push(b),
-                Err(i) => return Err(err(format!("invalid action: {}", invalid_reason(i)))),
-            }
-        }
+        let actions = actions
+            .chunks_exact(3)
+            .map(|c| phyre_action(c[0], c[1], c[2]))
+            .collect::<Result<Vec<_>, _>>()?;
+        let balls = crate::plan::place_balls(t, &actions).map_err(err)?;
         let model = &self.inner.model;
         let scores =
             crate::plan::score_balls(model, t, &balls, balls.len(), &model.device(), |_| {})
@@ -691,28 +550,129 @@ impl Model {
     }
 }
 
-/// Batch-1 timings of an untrained `preset` model on the CPU backend, as `rpin bench model`
-/// measures them natively: JSON `{"backbone_ms", "step_ms", "rollout_ms", "steps"}`.
-#[wasm_bindgen(js_name = benchModel)]
-pub fn bench_model(preset_name: &str, steps: usize, reps: usize) -> Result<String, JsValue> {
-    if steps == 0 || steps > MAX_STEPS || reps == 0 {
+/// Checks a SimB input and queues the forward pass: `[1, T, O, 4]` boxes and the table.
+fn simb_forward(
+    model: &Rpin,
+    history: &[f32],
+    balls: usize,
+    steps: usize,
+) -> Result<(Tensor<4>, SimbConfig), JsValue> {
+    let k = model.cfg.input_size;
+    let cfg = simb_cfg(balls, 1)?;
+    model
+        .cfg
+        .check_simb_input(cfg.width as usize, cfg.height as usize)
+        .map_err(err)?;
+    check_steps(steps)?;
+    if history.len() != k * balls * 2 {
         return Err(err(format!(
-            "steps must be in 1..={MAX_STEPS} and reps positive"
+            "history has {} numbers, expected {k} frames x {balls} balls x 2 = {}",
+            history.len(),
+            k * balls * 2
         )));
     }
-    let t = crate::bench::model_times(&preset(preset_name)?, steps, reps, &Device::flex())
-        .map_err(err)?;
-    Ok(serde_json::json!({
-        "backbone_ms": t.backbone_ms, "step_ms": t.step_ms, "rollout_ms": t.rollout_ms, "steps": steps,
-    })
-    .to_string())
+    let states = history
+        .chunks_exact(2 * balls)
+        .enumerate()
+        .map(|(t, s)| pairs(s, balls, &format!("history frame {t}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let batch = crate::data::simb::history_batch(&cfg, states, &model.device()).map_err(err)?;
+    let out = model.forward(&batch, steps, false, None).map_err(err)?;
+    Ok((out.boxes, cfg))
+}
+
+/// Checks a PHYRE input and queues the forward pass: `(boxes [1, T, O, 4], score, objects)`.
+fn phyre_forward(
+    model: &Rpin,
+    task_id: &str,
+    x: f32,
+    y: f32,
+    r: f32,
+    steps: usize,
+) -> Result<(Tensor<4>, Option<Tensor<1>>, usize), JsValue> {
+    check_steps(steps)?;
+    let t = phyre_task(task_id)?;
+    let (batch, objects) =
+        crate::plan::action_inputs(model, t, phyre_action(x, y, r)?).map_err(err)?;
+    let out = model.forward(&batch, steps, false, None).map_err(err)?;
+    Ok((out.boxes, out.score, objects))
+}
+
+/// "Solve with the model" on one task, a step at a time so that the page can show progress and
+/// stop between calls: the library's planning loop ([`TaskSolver`]).
+#[wasm_bindgen]
+pub struct PhyreSolver {
+    model: Rc<Inner>,
+    solver: TaskSolver,
+}
+
+#[wasm_bindgen]
+impl PhyreSolver {
+    /// The first `candidates` valid actions of PHYRE's default set on the task, to be scored by
+    /// `model`'s success classifier.
+    #[wasm_bindgen(constructor)]
+    pub fn new(model: &Model, task_id: &str, candidates: usize) -> Result<PhyreSolver, JsValue> {
+        if !model.inner.model.cfg.has_classifier() {
+            return Err(err(format!(
+                "the '{}' model has no success classifier",
+                model.inner.model.cfg.name
+            )));
+        }
+        let solver = TaskSolver::new(phyre_task(task_id)?, candidates).map_err(err)?;
+        Ok(PhyreSolver {
+            model: model.inner.clone(),
+            solver,
+        })
+    }
+
+    /// The candidates, flat `[x, y, r, ball x, ball y, ball radius]` (the action in [0, 1], the
+    /// ball in scene pixels).
+    pub fn candidates(&self) -> Float32Array {
+        let flat: Vec<f32> = self
+            .solver
+            .candidates()
+            .iter()
+            .flat_map(|(a, b)| [a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32])
+            .collect();
+        Float32Array::from(flat.as_slice())
+    }
+
+    /// Scores the next `batch` candidates; returns every score so far, in candidate order.
+    #[wasm_bindgen(js_name = scoreNext)]
+    pub fn score_next(&mut self, batch: usize) -> Result<Float32Array, JsValue> {
+        let m = &self.model.model;
+        self.solver.score_next(m, batch, &m.device()).map_err(err)?;
+        Ok(Float32Array::from(self.solver.scores()))
+    }
+
+    /// Tries the next candidate in the classifier's ranking in the simulator: `{attempt,
+    /// candidate, action, score, solved, auccess}`, or `undefined` once `attempts` are spent.
+    #[wasm_bindgen(js_name = attemptNext)]
+    pub fn attempt_next(&mut self, attempts: usize) -> Result<JsValue, JsValue> {
+        match self.solver.attempt_next(attempts).map_err(err)? {
+            Some(a) => to_js::<Attempt>(&a),
+            None => Ok(JsValue::UNDEFINED),
+        }
+    }
+}
+
+/// Batch-1 timings of an untrained `preset` model on the CPU backend, as `rpin bench model`
+/// measures them natively.
+#[wasm_bindgen(js_name = benchModel)]
+pub fn bench_model(preset: &str, steps: usize, reps: usize) -> Result<JsValue, JsValue> {
+    check_steps(steps)?;
+    if reps == 0 {
+        return Err(err("reps must be positive"));
+    }
+    let cfg = RpinConfig::preset(preset).map_err(err)?;
+    to_js(&crate::bench::model_times(&cfg, steps, reps, &Device::flex()).map_err(err)?)
 }
 
 /// The weights of a freshly initialised, untrained model of `preset` in rpin's format (for
 /// tests and placeholders).
 #[wasm_bindgen(js_name = untrainedWeights)]
-pub fn untrained_weights(preset_name: &str, seed: u32) -> Result<Vec<u8>, JsValue> {
-    let cfg = preset(preset_name)?;
+pub fn untrained_weights(preset: &str, seed: u32) -> Result<Vec<u8>, JsValue> {
+    let cfg = RpinConfig::preset(preset).map_err(err)?;
     let mut m = Rpin::new(&cfg, seed as u64, &Device::flex()).map_err(err)?;
     weights::save_bytes(&mut m, BTreeMap::new()).map_err(err)
 }

@@ -4,13 +4,14 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rpin::data::simb::{write_json, SimbSet};
+use rpin::eval::simb::constant_velocity_with_walls;
 use rpin::render::{
     ball_colour, exp_neg, render_simb, render_simb_f32, render_simb_video_frame, simb_boxes,
 };
 use rpin::sim::simb::{
-    constant_velocity_with_walls, generate, generate_dataset, initial_state, kinetic_energy,
-    momentum, simulate, trajectory_hash, video_seed, write_dataset_json, SimbConfig, SimbDataset,
-    SimbVideo,
+    generate, initial_state, kinetic_energy, momentum, simulate, trajectory_hash, video_seed,
+    SimbConfig, SimbVideo,
 };
 use rpin::sim::SimError;
 
@@ -483,8 +484,8 @@ fn same_seed_same_trajectory() {
     let c = generate(&cfg, 43).unwrap();
     assert_ne!(trajectory_hash(&a), trajectory_hash(&c));
     // Dataset video seeds are distinct and reproducible.
-    let d1 = generate_dataset(&cfg, 4, 9).unwrap();
-    let d2 = generate_dataset(&cfg, 4, 9).unwrap();
+    let d1 = SimbSet::generate(&cfg, 4, 9).unwrap();
+    let d2 = SimbSet::generate(&cfg, 4, 9).unwrap();
     assert_eq!(d1, d2);
     let hashes: Vec<u64> = d1.videos.iter().map(trajectory_hash).collect();
     for i in 0..4 {
@@ -503,9 +504,9 @@ fn same_seed_same_trajectory() {
 fn json_dataset_round_trips() {
     let cfg = SimbConfig::paper();
     let mut buf = Vec::new();
-    write_dataset_json(&mut buf, &cfg, 3, 5).unwrap();
-    let parsed: SimbDataset = serde_json::from_slice(&buf).unwrap();
-    assert_eq!(parsed, generate_dataset(&cfg, 3, 5).unwrap());
+    write_json(&mut buf, &cfg, 3, 5).unwrap();
+    let parsed: SimbSet = serde_json::from_slice(&buf).unwrap();
+    assert_eq!(parsed, SimbSet::generate(&cfg, 3, 5).unwrap());
     let json: serde_json::Value = serde_json::from_slice(&buf).unwrap();
     assert_eq!(json["config"]["width"], 64);
     assert_eq!(json["config"]["radius"].as_array().unwrap().len(), 3);
@@ -525,7 +526,7 @@ fn json_dataset_round_trips() {
         2
     );
     assert!(matches!(
-        write_dataset_json(Vec::new(), &cfg, 0, 5),
+        write_json(Vec::new(), &cfg, 0, 5),
         Err(SimError::OutOfRange(_))
     ));
 }
@@ -726,7 +727,7 @@ fn bad_inputs_give_typed_errors() {
     ignore = "throughput is only meaningful in release builds"
 )]
 fn generation_is_fast_enough() {
-    let vps = rpin::sim::simb::bench_videos_per_sec(1.0);
+    let vps = rpin::bench::simb_videos_per_sec(1.0);
     println!("simb_videos_per_s {vps:.1} (paper config, 100 frames, one thread)");
     assert!(vps >= 200.0, "{vps} videos/s");
 }
@@ -782,8 +783,7 @@ mod cli {
             "4",
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let d: rpin::sim::simb::SimbDataset =
-            serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        let d: SimbSet = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
         assert_eq!(d.videos.len(), 3);
         assert_eq!(d.config.radius.len(), 4);
         let cfg = rpin::sim::simb::SimbConfig::with_balls(4);

@@ -69,8 +69,7 @@ mod wasm {
     }
 
     fn scene_history(balls: usize, seed: u32, k: usize) -> (Vec<f32>, Vec<f32>) {
-        let s: serde_json::Value =
-            serde_json::from_str(&web::simb_scene(balls, seed).unwrap()).unwrap();
+        let s = json(web::simb_scene(balls, seed));
         let pos: Vec<f32> = s["positions"]
             .as_array()
             .unwrap()
@@ -248,15 +247,15 @@ mod wasm {
 
     #[wasm_bindgen_test]
     fn scene_and_frame() {
-        let s: serde_json::Value = serde_json::from_str(&web::simb_scene(4, 3).unwrap()).unwrap();
+        let s = json(web::simb_scene(4, 3));
         assert_eq!(s["balls"], 4);
         assert_eq!(s["positions"].as_array().unwrap().len(), 4);
         let img = web::simb_frame_rgba(&[10.0, 10.0, 30.0, 30.0, 50.0, 50.0]).unwrap();
         assert_eq!(img.length(), 64 * 64 * 4);
     }
 
-    fn json(s: Result<String, JsValue>) -> serde_json::Value {
-        serde_json::from_str(&s.map_err(message).unwrap()).unwrap()
+    fn json(s: Result<JsValue, JsValue>) -> serde_json::Value {
+        serde_wasm_bindgen::from_value(s.map_err(message).unwrap()).unwrap()
     }
 
     /// A valid action for `task`, found on a coarse grid.
@@ -279,7 +278,8 @@ mod wasm {
         assert_eq!(templates.len(), 25);
         let id = templates[0]["tasks"][0].as_str().unwrap().to_string();
         let scene = json(web::phyre_scene(&id));
-        assert_eq!(scene["id"], id.as_str());
+        assert_eq!(scene["task_id"], id.as_str());
+        assert_eq!(scene["red"].as_array().unwrap().len(), 3);
         assert!(scene["bodies"].as_array().unwrap().len() >= 5);
         let (x, y, r) = valid_action(&id);
         let sim = json(web::phyre_simulate(&id, x, y, r, 6));
@@ -352,10 +352,39 @@ mod wasm {
         assert!(JsFuture::from(model.predict_phyre(&id, x, y, r, 3))
             .await
             .is_err());
+        // The planning loop: every candidate scored, then tried in ranked order.
+        let mut solver = web::PhyreSolver::new(&model, &id, 25)
+            .map_err(message)
+            .unwrap();
+        let n = solver.candidates().length() as usize / 6;
+        assert!(n > 0 && n <= 25);
+        assert!(
+            solver.attempt_next(100).is_err(),
+            "attempts need every score"
+        );
+        let mut scored = 0;
+        while scored < n {
+            scored = solver.score_next(10).map_err(message).unwrap().length() as usize;
+        }
+        let (mut attempts, mut solved) = (0, false);
+        loop {
+            let a = solver.attempt_next(5).map_err(message).unwrap();
+            if a.is_undefined() {
+                break;
+            }
+            assert!(!solved, "no attempt after the task is solved");
+            let a: serde_json::Value = serde_wasm_bindgen::from_value(a).unwrap();
+            attempts += 1;
+            assert_eq!(a["attempt"], attempts);
+            solved = a["solved"].as_bool().unwrap();
+            assert_eq!(a["auccess"].as_f64().unwrap() > 0.0, solved);
+        }
+        assert!(attempts == n.min(5) || (solved && attempts < n.min(5)));
+        let simb = Model::load_cpu(WEIGHTS, "simb").unwrap();
+        assert!(web::PhyreSolver::new(&simb, &id, 25).is_err());
         // A PHYRE model refuses a SimB table and the SimB model refuses PHYRE.
         let (history, _) = scene_history(3, 1, 1);
         assert!(resolve(model.predict_simb(&history, 3, 5)).await.is_err());
-        let simb = Model::load_cpu(WEIGHTS, "simb").unwrap();
         assert!(JsFuture::from(simb.predict_phyre(&id, x, y, r, 10))
             .await
             .is_err());

@@ -11,9 +11,6 @@ const SOLVE_CANDIDATES = 300; // the first valid ones of PHYRE's default action 
 const SOLVE_BATCH = 20;
 const SOLVE_ATTEMPTS = 100; // AUCCESS counts up to 100 attempts
 
-// AUCCESS of one task solved at attempt `a` (weights ln(k + 1) - ln(k), k = 1..100).
-const auccess = (a) => (a > SOLVE_ATTEMPTS ? 0 : (Math.log(SOLVE_ATTEMPTS + 1) - Math.log(a)) / Math.log(SOLVE_ATTEMPTS + 1));
-
 // Viridis (readable with every common colour-vision deficiency), 0 -> dark purple, 1 -> yellow.
 const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
 function heatColor(v) {
@@ -112,7 +109,7 @@ export function setupPhyre(ctx) {
 
   function step(delta) {
     const ids = allTaskIds();
-    const i = ids.indexOf(P.task.id);
+    const i = ids.indexOf(P.task.task_id);
     openTask(ids[(i + delta + ids.length) % ids.length]).catch(showError);
   }
 
@@ -121,7 +118,7 @@ export function setupPhyre(ctx) {
 
   async function place() {
     const [x, y, r] = P.action;
-    const res = await engine.call("phyreBall", { id: P.task.id, x, y, r });
+    const res = await engine.call("phyreBall", { id: P.task.task_id, x, y, r });
     P.ball = res;
     ps.action = [...P.action];
     ps.valid = res.valid;
@@ -183,7 +180,7 @@ export function setupPhyre(ctx) {
     $("phyre-verdict").textContent = "Simulating…";
     $("phyre-hint").classList.add("gone");
     ctx.onHash(true);
-    const shot = await engine.call("phyreShot", { id: P.task.id, x, y, r, stride: STRIDE, steps: STEPS, predict: Boolean(P.model) });
+    const shot = await engine.call("phyreShot", { id: P.task.task_id, x, y, r, stride: STRIDE, steps: STEPS, predict: Boolean(P.model) });
     if (seq !== P.seq) return;
     P.shot = shot;
     ps.lastSim = { status: shot.sim.status, steps: shot.sim.steps, frames: shot.sim.frames.length, boxes: shot.sim.boxes };
@@ -276,13 +273,13 @@ export function setupPhyre(ctx) {
     const frames = shot && shot.sim.frames;
     const f = frames ? Math.min(P.frame, frames.length - 1) : -1;
     const pose = (i) => (f >= 0 ? frames[f].slice(3 * i, 3 * i + 3) : null);
-    const goal = new Set(P.task.goal);
+    const goal = new Set([P.task.goal.body1, P.task.goal.body2]);
     const bodies = [...P.task.bodies];
     let ball = null;
     if (shot && shot.sim.ball) ball = shot.sim.ball;
     else if (P.ball && P.ball.valid) ball = P.ball.ball;
-    if (ball) bodies.push({ color: P.task.red || [240, 80, 60], dynamic: true, position: [ball.x, ball.y], angle: 0, shapes: [{ circle: ball.radius }], user: true });
-    const heat = !shot && P.heat && P.heat.id === P.task.id ? P.heat : null;
+    if (ball) bodies.push({ color: P.task.red, dynamic: true, position: [ball.x, ball.y], angle: 0, shapes: [{ circle: { radius: ball.radius } }], user: true });
+    const heat = !shot && P.heat && P.heat.id === P.task.task_id ? P.heat : null;
     $("phyre-heat-legend").hidden = !heat;
     bodies.forEach((b, i) => {
       const p = pose(i) || [b.position[0], b.position[1], b.angle];
@@ -292,8 +289,8 @@ export function setupPhyre(ctx) {
       g.fillStyle = `rgb(${b.color[0]},${b.color[1]},${b.color[2]})`;
       for (const sh of b.shapes) {
         g.beginPath();
-        if (sh.circle !== undefined) g.arc(0, 0, sh.circle * s, 0, Math.PI * 2);
-        else sh.polygon.forEach(([vx, vy], k) => (k ? g.lineTo(vx * s, -vy * s) : g.moveTo(vx * s, -vy * s)));
+        if (sh.circle) g.arc(0, 0, sh.circle.radius * s, 0, Math.PI * 2);
+        else sh.polygon.vertices.forEach(([vx, vy], k) => (k ? g.lineTo(vx * s, -vy * s) : g.moveTo(vx * s, -vy * s)));
         g.closePath();
         g.fill();
         if (goal.has(i)) {
@@ -349,7 +346,7 @@ export function setupPhyre(ctx) {
     const bodies = P.task.bodies;
     for (let o = 0; o < n; o++) {
       const bi = sim.objects[o];
-      const c = bi < bodies.length ? bodies[bi].color : P.task.red || [240, 80, 60];
+      const c = bi < bodies.length ? bodies[bi].color : P.task.red;
       // The object's own colour, darkened so that it reads on white.
       const col = `rgb(${c.map((v) => Math.round(v * 0.6)).join(",")})`;
       g.save();
@@ -497,7 +494,7 @@ export function setupPhyre(ctx) {
   async function solve() {
     if (!canSolve() || solving) return;
     const job = (solving = { cancelled: false });
-    const id = P.task.id;
+    const id = P.task.task_id;
     const bar = $("phyre-solve-progress");
     const status = $("phyre-solve-status");
     $("phyre-solve").disabled = true;
@@ -509,42 +506,34 @@ export function setupPhyre(ctx) {
     P.shot = null;
     pause();
     try {
-      const c = await engine.call("phyreCandidates", { id, n: SOLVE_CANDIDATES });
+      const c = await engine.call("phyreSolveStart", { id, n: SOLVE_CANDIDATES });
       const n = c.length / 6;
       S.candidates = n;
-      if (!n) throw new Error("this task has no valid candidate action");
-      const scores = new Float32Array(n);
-      P.heat = { id, c, scores, n: 0 };
+      P.heat = { id, c, scores: new Float32Array(n), n: 0 };
       const t0 = performance.now();
-      for (let i = 0; i < n; i += SOLVE_BATCH) {
+      while (S.scored < n) {
         if (job.cancelled) return;
-        const m = Math.min(SOLVE_BATCH, n - i);
-        const actions = new Float32Array(3 * m);
-        for (let k = 0; k < m; k++) actions.set(c.subarray((i + k) * 6, (i + k) * 6 + 3), 3 * k);
-        const r = await engine.call("phyreScore", { id, actions });
+        const scores = await engine.call("phyreSolveScore", { batch: SOLVE_BATCH });
         if (job.cancelled) return;
-        scores.set(r.scores, i);
-        P.heat.n = S.scored = i + m;
-        bar.value = (0.5 * (i + m)) / n;
-        status.textContent = `Scoring candidate actions with the classifier: ${i + m} / ${n}`;
+        P.heat.scores = scores;
+        P.heat.n = S.scored = scores.length;
+        bar.value = (0.5 * S.scored) / n;
+        status.textContent = `Scoring candidate actions with the classifier: ${S.scored} / ${n}`;
         draw();
       }
       S.scoreMs = performance.now() - t0;
-      const order = [...Array(n).keys()].sort((a, b) => scores[b] - scores[a]);
       const tries = Math.min(SOLVE_ATTEMPTS, n);
-      for (let k = 0; k < tries; k++) {
+      for (;;) {
         if (job.cancelled) return;
-        const j = order[k];
-        const [x, y, r] = c.subarray(j * 6, j * 6 + 3);
-        const verdict = await engine.call("phyreStatus", { id, x, y, r });
-        S.attempts = k + 1;
-        bar.value = 0.5 + (0.5 * (k + 1)) / tries;
-        status.textContent = `Attempt ${k + 1}: predicted ${Math.round(100 * scores[j])}% success, simulator: ${verdict}`;
-        if (verdict === "solved") {
+        const a = await engine.call("phyreSolveAttempt", { attempts: SOLVE_ATTEMPTS });
+        if (!a) break;
+        S.attempts = a.attempt;
+        bar.value = 0.5 + (0.5 * a.attempt) / tries;
+        status.textContent = `Attempt ${a.attempt}: predicted ${Math.round(100 * a.score)}% success, simulator: ${a.solved ? "solved" : "not solved"}`;
+        if (a.solved) {
           S.solved = true;
-          S.auccess = auccess(k + 1);
-          P.action = [x, y, r].map((v) => Number(v.toFixed(4)));
-          break;
+          S.auccess = a.auccess;
+          P.action = a.action.map((v) => Number(v.toFixed(4)));
         }
       }
       S.done = true;
@@ -604,15 +593,15 @@ export function setupPhyre(ctx) {
     async activate(h) {
       await loadTemplates();
       await loadModel();
-      const id = h.task || (P.task && P.task.id) || P.templates[0].tasks[0];
-      const same = P.task && P.task.id === id;
+      const id = h.task || (P.task && P.task.task_id) || P.templates[0].tasks[0];
+      const same = P.task && P.task.task_id === id;
       if (!same || h.a) await openTask(id, h.a, Boolean(h.a));
       else draw();
       ps.ready = true;
     },
     hash(withRun) {
       const out = {};
-      if (P.task) out.task = P.task.id;
+      if (P.task) out.task = P.task.task_id;
       if (withRun) out.a = P.action.map((v) => v.toFixed(4)).join(",");
       return out;
     },

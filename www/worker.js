@@ -2,6 +2,8 @@
 // page's thread only draws. Requests are {rid, op, args}; replies are {rid, ok, result | error}.
 // Unsolicited messages: {type: "progress", what, loaded, total}, {type: "panic", message}.
 
+import { median } from "./client.js";
+
 let wasm = null; // the pkg module namespace
 let weightsBytes = null; // kept to load a second backend later
 let preset = "simb";
@@ -70,12 +72,6 @@ async function fetchWasm(url) {
   return streamed;
 }
 
-function median(xs) {
-  const s = [...xs].sort((a, b) => a - b);
-  const n = s.length;
-  return n === 0 ? NaN : n % 2 ? s[(n - 1) / 2] : 0.5 * (s[n / 2 - 1] + s[n / 2]);
-}
-
 // Which wasm package this worker runs: "pkg" (CPU) or, say, "pkg/webgpu".
 const PKG = (new URL(self.location.href).searchParams.get("pkg") || "pkg").replace(/[^a-z0-9/_-]/gi, "");
 
@@ -122,7 +118,7 @@ async function init({ weightsUrl, presetName }) {
     wasmBytes: wasmSize,
     weightsBytes: wBytes.length,
     loadMs: performance.now() - t0,
-    config: JSON.parse(model.configJson()),
+    config: model.config,
     historyFrames: model.historyFrames,
     hasPhyre: typeof wasm.phyreTasks === "function",
     hasPhyreModel: false,
@@ -191,7 +187,7 @@ async function bench({ backend, n = 50, warm = 3, steps = 20, balls = 3, warmSte
     // Measured runs use the same tables (seeds 1000...) whatever the warm-up, so backends'
     // first measured predictions can be compared.
     const seed = i < warm ? 900 + i : 1000 + i - warm;
-    const scene = JSON.parse(wasm.simbScene(balls, seed));
+    const scene = wasm.simbScene(balls, seed);
     const vel = new Float32Array(balls * 2);
     vel[2 * scene.cue] = scene.velocity[0];
     vel[2 * scene.cue + 1] = scene.velocity[1];
@@ -222,7 +218,7 @@ async function phyreLoad({ weightsUrl, backend = "cpu" }) {
   } catch (e) {
     throw new Error(`the PHYRE weights ${href} cannot be used: ${e.message ?? e}`);
   }
-  const config = JSON.parse(m.configJson());
+  const config = m.config;
   if (config.input_size !== 1 || config.input_width !== 128) throw new Error(`${href} holds a '${config.name}' model, not a PHYRE one`);
   phyreModels[backend] = m;
   phyreInfo = { config, weightsBytes: bytes.length };
@@ -230,7 +226,7 @@ async function phyreLoad({ weightsUrl, backend = "cpu" }) {
 }
 
 async function phyreShot({ id, x, y, r, stride = 6, steps = 10, predict = true, backend = "cpu" }) {
-  const sim = JSON.parse(wasm.phyreSimulate(id, x, y, r, stride));
+  const sim = wasm.phyreSimulate(id, x, y, r, stride);
   const out = { sim };
   const m = phyreModels[backend] || phyreModels.cpu;
   if (predict && m && sim.status !== "invalid") {
@@ -245,7 +241,7 @@ async function phyreShot({ id, x, y, r, stride = 6, steps = 10, predict = true, 
 async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
   const m = phyreModels[backend];
   if (!m) throw new Error(`no PHYRE model on ${backend}`);
-  const ids = JSON.parse(wasm.phyreTasks()).templates.map((t) => t.tasks[0]);
+  const ids = wasm.phyreTasks().templates.map((t) => t.tasks[0]);
   const times = [];
   let first = null;
   for (let i = 0; i < warm + n; i++) {
@@ -254,7 +250,7 @@ async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
     let a = null;
     for (let k = 0; k < 50 && !a; k++) {
       const c = [((k * 37) % 50) / 50 + 0.01, 0.9 - ((k * 13) % 40) / 100, 0.3];
-      if (JSON.parse(wasm.phyreBall(id, ...c)).valid) a = c;
+      if (wasm.phyreBall(id, ...c).valid) a = c;
     }
     if (!a) continue;
     const t0 = performance.now();
@@ -265,34 +261,43 @@ async function benchPhyre({ backend = "cpu", n = 20, warm = 2 }) {
   return { backend, n: times.length, median_ms: median(times), min_ms: Math.min(...times), max_ms: Math.max(...times), first };
 }
 
-// Solve with the model: candidates, one scored batch, one real attempt (the page loops, so it
-// can show progress and cancel between calls).
-function phyreCandidates({ id, n }) {
-  const c = wasm.phyreCandidates(id, n);
+// Solve with the model: the library's planning loop (PhyreSolver), one step per request, so the
+// page can show progress and cancel between them.
+let solver = null;
+
+function phyreSolveStart({ id, n, backend = "cpu" }) {
+  const m = phyreModels[backend] || phyreModels.cpu;
+  if (!m) throw new Error("no PHYRE model is loaded");
+  if (solver) solver.free();
+  solver = null; // stays null if the new task has no candidate
+  solver = new wasm.PhyreSolver(m, id, n);
+  const c = solver.candidates();
   return [c, [c.buffer]];
 }
 
-function phyreScore({ id, actions, backend = "cpu" }) {
-  const m = phyreModels[backend] || phyreModels.cpu;
-  if (!m) throw new Error("no PHYRE model is loaded");
-  const t0 = performance.now();
-  const scores = m.scorePhyre(id, actions);
-  return [{ scores, ms: performance.now() - t0 }, [scores.buffer]];
+function solving() {
+  if (!solver) throw new Error("no task is being solved");
+  return solver;
+}
+
+function phyreSolveScore({ batch }) {
+  const scores = solving().scoreNext(batch);
+  return [scores, [scores.buffer]];
 }
 
 const OPS = {
-  phyreCandidates,
-  phyreScore,
-  phyreStatus: ({ id, x, y, r }) => wasm.phyreStatus(id, x, y, r),
-  phyreTasks: () => JSON.parse(wasm.phyreTasks()),
-  phyreScene: ({ id }) => JSON.parse(wasm.phyreScene(id)),
-  phyreBall: ({ id, x, y, r }) => JSON.parse(wasm.phyreBall(id, x, y, r)),
+  phyreSolveStart,
+  phyreSolveScore,
+  phyreSolveAttempt: ({ attempts }) => solving().attemptNext(attempts) ?? null,
+  phyreTasks: () => wasm.phyreTasks(),
+  phyreScene: ({ id }) => wasm.phyreScene(id),
+  phyreBall: ({ id, x, y, r }) => wasm.phyreBall(id, x, y, r),
   phyreShot,
   phyreLoad,
   benchPhyre,
   init,
   webgpu,
-  scene: ({ balls, seed }) => JSON.parse(wasm.simbScene(balls, seed >>> 0)),
+  scene: ({ balls, seed }) => wasm.simbScene(balls, seed >>> 0),
   shot,
   bench,
   hash: ({ balls, seed }) => wasm.simbTrajectoryHash(balls, seed >>> 0),

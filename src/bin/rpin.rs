@@ -5,14 +5,12 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use burn::tensor::Device;
-use clap::builder::PossibleValuesParser;
 use clap::{Args, Parser, Subcommand};
-use rpin::cli::{positive_f32, u64_in, usize_in, CONFIGS, SETUPS};
+use rpin::cli::{positive_f32, u64_in, usize_in, Config, Parity, Setup};
 use rpin::device::DeviceSpec;
 use rpin::io::{err as io_err, write_png};
 use rpin::model::{Rpin, RpinConfig};
-use rpin::render::render_simb_video_frame;
-use rpin::sim::simb::{bench_videos_per_sec, write_dataset_json, SimbConfig};
+use rpin::sim::simb::SimbConfig;
 
 #[derive(Parser)]
 #[command(
@@ -44,8 +42,8 @@ enum Cmd {
         #[arg(long)]
         labels: PathBuf,
         /// Only templates whose number is even or odd (held-out checks).
-        #[arg(long, value_parser = ["even", "odd"])]
-        templates: Option<String>,
+        #[arg(long, value_enum)]
+        templates: Option<Parity>,
         /// Print every disagreeing (task, action).
         #[arg(long)]
         verbose: bool,
@@ -72,8 +70,8 @@ enum Cmd {
     Plan {
         /// simb or phyre (any PHYRE weights with a success classifier; an official state dict
         /// without rpin's config is read as this configuration).
-        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
-        config: String,
+        #[arg(long, value_enum, default_value = "simb")]
+        config: Config,
         /// rpin or official weights (.safetensors or .pth).
         #[arg(long)]
         weights: PathBuf,
@@ -84,8 +82,8 @@ enum Cmd {
         #[arg(long, default_value_t = 4000)]
         seed: u64,
         /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-        #[arg(long, default_value = "ball_within_template", value_parser = PossibleValuesParser::new(SETUPS))]
-        setup: String,
+        #[arg(long, value_enum, default_value = "ball_within_template")]
+        setup: Setup,
         /// PHYRE: candidate actions ranked per task (the first valid ones of PHYRE's 10k), 1 to
         /// 10000.
         #[arg(long, default_value_t = 200, value_parser = usize_in::<1, 10000>)]
@@ -109,11 +107,11 @@ enum Cmd {
     /// The paper's prediction tables for trained weights.
     Eval {
         /// simb (Table 1 on SimB, Table 3 on SimB-5) or phyre (Table 2 on PHYRE-W or -C).
-        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
-        config: String,
+        #[arg(long, value_enum, default_value = "simb")]
+        config: Config,
         /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-        #[arg(long, default_value = "ball_within_template", value_parser = PossibleValuesParser::new(SETUPS))]
-        setup: String,
+        #[arg(long, value_enum, default_value = "ball_within_template")]
+        setup: Setup,
         /// PHYRE: fold-0 test tasks simulated (0: all 500).
         #[arg(long, default_value_t = 100, value_parser = usize_in::<0, 500>)]
         tasks: usize,
@@ -197,8 +195,8 @@ enum RenderCmd {
         #[arg(long)]
         task: String,
         /// Action "X,Y,R" in [0,1]^3 (omit for the scene without a ball).
-        #[arg(long, allow_hyphen_values = true)]
-        action: Option<String>,
+        #[arg(long, allow_hyphen_values = true, value_parser = rpin::cli::action)]
+        action: Option<rpin::sim::phyre::Action>,
         /// Frame at 1 fps (frame k is the state after 60k+1 steps); omit for the initial scene.
         #[arg(long, value_parser = usize_in::<0, 1000>)]
         frame: Option<usize>,
@@ -225,8 +223,8 @@ enum BenchCmd {
     },
     /// Training samples per second, with the time per phase.
     Train {
-        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
-        config: String,
+        #[arg(long, value_enum, default_value = "simb")]
+        config: Config,
         /// 1 to 1024.
         #[arg(long, default_value_t = 32, value_parser = usize_in::<1, 1024>)]
         batch: usize,
@@ -244,8 +242,8 @@ enum ModelCmd {
     /// Parameter counts of a configuration.
     Info {
         /// simb, phyre, phyre-plan, simb-small or phyre-small.
-        #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
-        config: String,
+        #[arg(long, value_enum, default_value = "simb")]
+        config: Config,
     },
     /// The learning-curve picture: error and AUCCESS against training samples for the runs and
     /// results a manifest names, with the paper's and the baselines'.
@@ -266,10 +264,6 @@ enum ModelCmd {
     },
 }
 
-fn preset(name: &str) -> Result<RpinConfig, String> {
-    RpinConfig::preset(name)
-}
-
 fn run(cli: Cli) -> Result<ExitCode, String> {
     match cli.cmd {
         Cmd::Sim(SimCmd::Simb {
@@ -281,7 +275,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             let cfg = table.config();
             cfg.validate().map_err(|e| e.to_string())?;
             rpin::io::write_with(&out, |w| {
-                write_dataset_json(w, &cfg, videos, seed).map_err(|e| e.to_string())
+                rpin::data::simb::write_json(w, &cfg, videos, seed).map_err(|e| e.to_string())
             })?;
         }
         Cmd::Render(RenderCmd::Simb {
@@ -291,7 +285,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             scale,
             table,
         }) => {
-            let img = render_simb_video_frame(&table.config(), seed, frame, scale)
+            let img = rpin::data::simb::video_frame(&table.config(), seed, frame, scale)
                 .map_err(|e| e.to_string())?;
             write_png(&out, &img.data, img.width, img.height)?;
         }
@@ -301,10 +295,15 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             frame,
             out,
         }) => {
-            let rgb = rpin::render::phyre::cli_frame(&task, action.as_deref(), frame)
+            let bodies = rpin::data::phyre::task_frame_bodies(&task, action, frame)
                 .map_err(|e| e.to_string())?;
             let side = rpin::sim::phyre::SCENE_SIZE as u32;
-            write_png(&out, &rgb, side, side)?;
+            write_png(
+                &out,
+                &rpin::render::phyre::render_scene(&bodies),
+                side,
+                side,
+            )?;
         }
         Cmd::PhyreAgree {
             labels,
@@ -315,8 +314,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             let bytes = rpin::io::read(&labels)?;
             let mut l = phyre::parse_labels(&String::from_utf8_lossy(&bytes))
                 .map_err(|e| io_err(&labels, e))?;
-            if let Some(sel) = &templates {
-                let even = sel == "even";
+            if let Some(sel) = templates {
+                let even = sel == Parity::Even;
                 l.tasks.retain(|id, _| {
                     id.get(..5)
                         .and_then(|t| t.parse::<u32>().ok())
@@ -327,7 +326,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 return Err(format!(
                     "{}: no labelled actions{}: nothing to compare",
                     labels.display(),
-                    templates.map_or(String::new(), |t| format!(" in {t} templates"))
+                    templates.map_or(String::new(), |t| format!(" in {t:?} templates")
+                        .to_lowercase())
                 ));
             }
             let tasks = phyre::load_tasks().map_err(|e| e.to_string())?;
@@ -343,7 +343,10 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             println!("{}", phyre::report(&res));
         }
         Cmd::Bench(BenchCmd::Sim { secs }) => {
-            println!("simb_videos_per_s {:.1}", bench_videos_per_sec(secs));
+            println!(
+                "simb_videos_per_s {:.1}",
+                rpin::bench::simb_videos_per_sec(secs)
+            );
             let r =
                 rpin::sim::phyre::bench::bench_sim(1000, &rpin::sim::phyre::SimParams::default())
                     .map_err(|e| e.to_string())?;
@@ -351,11 +354,11 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
         Cmd::Bench(BenchCmd::Model { reps, device }) => {
             let device = rpin::device::open(device)?;
-            for (name, steps) in [("simb", 20), ("phyre", 10)] {
-                let t = rpin::bench::model_times(&preset(name)?, steps, reps, &device)?;
+            for (cfg, steps) in [(RpinConfig::simb(), 20), (RpinConfig::phyre(), 10)] {
+                let t = rpin::bench::model_times(&cfg, steps, reps, &device)?;
                 println!(
-                    "{name}: backbone_ms {:.2} rollout_step_ms {:.2} rollout_ms {:.2} (T={steps}, batch 1)",
-                    t.backbone_ms, t.step_ms, t.rollout_ms
+                    "{}: backbone_ms {:.2} rollout_step_ms {:.2} rollout_ms {:.2} (T={steps}, batch 1)",
+                    cfg.name, t.backbone_ms, t.step_ms, t.rollout_ms
                 );
             }
         }
@@ -366,18 +369,19 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             device,
         }) => {
             let device = rpin::device::open(device)?;
-            let t = rpin::bench::train_times(&preset(&config)?, batch, steps, &device)?;
+            let cfg = config.preset();
+            let t = rpin::bench::train_times(&cfg, batch, steps, &device)?;
             println!(
                 "per step (median): data {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, adam {:.1} ms",
                 t.data_ms, t.forward_ms, t.backward_ms, t.optim_ms
             );
             println!(
-                "train {config} batch {batch}: samples_per_s {:.2}",
-                t.samples_per_s
+                "train {} batch {batch}: samples_per_s {:.2}",
+                cfg.name, t.samples_per_s
             );
         }
         Cmd::Model(ModelCmd::Info { config }) => {
-            let cfg = preset(&config)?;
+            let cfg = config.preset();
             let mut m = Rpin::new(&cfg, 0, &Device::flex())?;
             let (p, b) = rpin::model::weights::param_count(&mut m);
             println!("config {}", cfg.name);
@@ -397,17 +401,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             device,
         } => {
             let device = rpin::device::open(device)?;
-            if config.starts_with("phyre") {
-                print!(
-                    "{}",
-                    eval_phyre(&config, &weights, &setup, tasks, &cache, batch, &device)?
-                );
-                return Ok(ExitCode::SUCCESS);
-            }
-            print!(
-                "{}",
-                eval_simb(&config, &weights, videos, per_video, batch, horizon, &device)?
-            );
+            let model = load_weights(&weights, &config.preset(), &device)?;
+            let table = if model.cfg.is_phyre() {
+                rpin::eval::phyre::table(&model, setup.name(), tasks, &cache, batch, &device)?
+            } else {
+                rpin::eval::simb::tables(&model, videos, per_video, batch, horizon, &device)?
+            };
+            print!("{table}");
         }
         Cmd::Model(ModelCmd::Curve { manifest, out }) => {
             rpin::train::plot::plot_learning_curve(&manifest, &out)?;
@@ -431,27 +431,28 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             resume,
         } => {
             let device = rpin::device::open(device)?;
-            if config.starts_with("phyre") {
-                let run = PlanRun {
-                    config,
-                    weights,
-                    setup,
+            let model = load_weights(&weights, &config.preset(), &device)?;
+            let table = if model.cfg.is_phyre() {
+                let settings = rpin::plan::PhyrePlanSettings {
+                    weights: weights.display().to_string(),
+                    setup: setup.name().into(),
                     tasks,
                     candidates,
                     attempts,
-                    batch,
                     seed,
-                    results,
-                    resume,
                 };
-                print!("{}", plan_phyre(&run, &device)?);
-                return Ok(ExitCode::SUCCESS);
-            }
-            let model = load_weights(&weights, &preset(&config)?, &device)?;
-            print!(
-                "{}",
+                rpin::plan::phyre_table(
+                    &model,
+                    &settings,
+                    batch,
+                    results.as_deref(),
+                    resume,
+                    &device,
+                )?
+            } else {
                 rpin::plan::plan_simb(&model, tasks, seed, &device)?.table()
-            );
+            };
+            print!("{table}");
         }
         Cmd::Parity {
             dir,
@@ -484,210 +485,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn load_weights(path: &Path, expect: &RpinConfig, device: &Device) -> Result<Rpin, String> {
-    rpin::model::weights::load_file(path, Some(expect), device).map_err(|e| io_err(path, e))
-}
-
-/// PHYRE weights of any size: an rpin file's own config decides, and it must be a PHYRE model;
-/// an official state dict is read as `config`.
-fn load_phyre_weights(path: &Path, config: &str, device: &Device) -> Result<Rpin, String> {
-    let (tensors, meta) = rpin::model::weights::read_file(path).map_err(|e| io_err(path, e))?;
-    let fallback = preset(config)?;
-    let expect = (!meta.contains_key(rpin::model::weights::FORMAT_KEY)).then_some(&fallback);
-    let model = rpin::model::weights::from_tensors(tensors, &meta, expect, device)
-        .map_err(|e| io_err(path, e))?;
-    if !model.cfg.is_phyre() {
-        return Err(format!(
-            "{}: holds a '{}' model, not a PHYRE one",
-            path.display(),
-            model.cfg.name
-        ));
-    }
-    Ok(model)
-}
-
-fn eval_phyre(
-    config: &str,
-    weights: &Path,
-    setup: &str,
-    tasks: usize,
-    cache: &Path,
-    batch: usize,
-    device: &Device,
-) -> Result<String, String> {
-    use rpin::data::phyre::{GenSettings, PhyreSet};
-    let model = load_phyre_weights(weights, config, device)?;
-    // The paper's protocol: T = 5 seconds in training, errors on [0, T] and [T, 2T].
-    let t = 5;
-    let mut g = GenSettings::new(setup, "test", 2 * t + 1);
-    g.max_tasks = tasks;
-    std::fs::create_dir_all(cache).map_err(|e| io_err(cache, e))?;
-    let path = cache.join(g.file_name());
-    let set = PhyreSet::load_or_generate(&path, &g, |d, n| {
-        eprint!("\rsimulating test tasks: {d}/{n}")
-    })
-    .map_err(|e| e.to_string())?;
-    eprintln!();
-    let total = set.samples.len();
-    if total == 0 {
-        return Err(format!("{}: no test samples to evaluate", path.display()));
-    }
-    let rows = rpin::eval::phyre::rows(&model, &set, 2 * t, batch, device, |d| {
-        eprint!("\rpredicting: {d}/{total} samples")
-    })?;
-    eprintln!();
-    let name = if setup.contains("cross") {
-        "PHYRE-C"
-    } else {
-        "PHYRE-W"
-    };
-    let caption = format!(
-        "{name} fold 0: error x1000 of normalised box centres, {total} simulations ({:.0}% solved) \
-         of the first {} test tasks, k=1, T={t} s, model '{}'",
-        100.0 * set.solved_fraction(),
-        if tasks == 0 { 500 } else { tasks },
-        model.cfg.name
-    );
-    Ok(rpin::eval::simb::table(&rows, t, &caption))
-}
-
-struct PlanRun {
-    config: String,
-    weights: PathBuf,
-    setup: String,
-    tasks: usize,
-    candidates: usize,
-    attempts: usize,
-    batch: usize,
-    seed: u64,
-    results: Option<PathBuf>,
-    resume: bool,
-}
-
-fn plan_phyre(run: &PlanRun, device: &Device) -> Result<String, String> {
-    use rpin::plan::{phyre_plan_rows, PhyrePlanLog, PhyrePlanSettings};
-    let test = rpin::sim::phyre::fold0(&run.setup)
-        .map_err(|e| e.to_string())?
-        .test;
-    let n = run.tasks.min(test.len());
-    let ids: Vec<String> = (0..n).map(|i| test[i * test.len() / n].clone()).collect();
-    let settings = PhyrePlanSettings {
-        weights: run.weights.display().to_string(),
-        setup: run.setup.clone(),
-        tasks: n,
-        candidates: run.candidates,
-        attempts: run.attempts,
-        seed: run.seed,
-    };
-    let model = load_phyre_weights(&run.weights, &run.config, device)?;
-    let (mut log, done) = match &run.results {
-        Some(path) => {
-            let (log, done) = PhyrePlanLog::open(path, &settings, run.resume)?;
-            (Some(log), done)
-        }
-        None => (None, Vec::new()),
-    };
-    let bar = indicatif::ProgressBar::new(n as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "PHYRE planning {bar:30} {pos}/{len} tasks, {elapsed} spent, {eta} left",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    let already = ids
-        .iter()
-        .filter(|id| done.iter().any(|r| &r.task == *id))
-        .count();
-    bar.set_position(already as u64);
-    let results = rpin::plan::plan_phyre(
-        &model,
-        &ids,
-        run.candidates,
-        run.attempts,
-        run.batch,
-        run.seed,
-        device,
-        &done,
-        |r| {
-            bar.inc(1);
-            match log.as_mut() {
-                Some(log) => log.append(r),
-                None => Ok(()),
-            }
-        },
-    )?;
-    bar.finish_and_clear();
-    let rows = phyre_plan_rows(&results, run.attempts);
-    let name = if run.setup.contains("cross") {
-        "PHYRE-C"
-    } else {
-        "PHYRE-W"
-    };
-    let mut out = format!(
-        "{name} fold 0: AUCCESS x100 over {} attempts, {n} test tasks spread over the \
-         split's {}, {} candidate actions per task (the first valid ones of PHYRE's \
-         10k), model '{}'\n\n| method | AUCCESS | solved within {} (%) |\n| --- | ---: | ---: |\n",
-        run.attempts,
-        test.len(),
-        run.candidates,
-        model.cfg.name,
-        run.attempts,
-    );
-    for r in rows {
-        out += &format!("| {} | {:.2} | {:.1} |\n", r.name, r.auccess, r.solved);
-    }
-    Ok(out)
-}
-
-fn eval_simb(
-    config: &str,
-    weights: &Path,
-    videos: usize,
-    per_video: usize,
-    batch: usize,
-    t: usize,
-    device: &Device,
-) -> Result<String, String> {
-    use rpin::data::simb::{SimbSet, TEST5_SEED, TEST_SEED};
-    use rpin::eval::simb::{baselines, model_row, table, table_avg, test_windows};
-    let model = load_weights(weights, &preset(config)?, device)?;
-    let k = model.cfg.input_size;
-    let mut out = String::new();
-    for (balls, seed) in [(3usize, TEST_SEED), (5, TEST5_SEED)] {
-        let set = SimbSet::generate(&SimbConfig::with_balls(balls), videos, seed)
-            .map_err(|e| e.to_string())?;
-        let windows = test_windows(&set, k, 2 * t, per_video);
-        if windows.is_empty() {
-            return Err(format!(
-                "no SimB-{balls} test window of {k} input and {} predicted frames fits a {}-frame video (lower --horizon)",
-                2 * t,
-                set.cfg.frames
-            ));
-        }
-        let mut rows = vec![model_row(
-            &model,
-            &set,
-            &windows,
-            2 * t,
-            batch,
-            device,
-            |d| eprint!("\rSimB-{balls}: {d}/{} windows", windows.len()),
-        )?];
-        eprintln!();
-        rows.extend(baselines(&set, &windows, k, 2 * t));
-        let caption = format!(
-            "SimB{}: error x1000 of normalised box centres, {} test windows ({videos} videos, seed {seed}), k={k}, T={t}",
-            if balls == 3 { String::new() } else { format!("-{balls}") },
-            windows.len()
-        );
-        out += &if balls == 3 {
-            table(&rows, t, &caption)
-        } else {
-            table_avg(&rows, t, &caption)
-        };
-        out += "\n";
-    }
-    Ok(out)
+fn load_weights(path: &Path, cfg: &RpinConfig, device: &Device) -> Result<Rpin, String> {
+    rpin::model::weights::load_file_for(path, cfg, device).map_err(|e| io_err(path, e))
 }
 
 fn main() -> ExitCode {

@@ -5,12 +5,11 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use clap::builder::PossibleValuesParser;
 use clap::Parser;
-use rpin::cli::{non_negative, non_negative_f32, positive, u64_in, usize_in, CONFIGS, SETUPS};
+use rpin::cli::{non_negative, positive, u64_in, usize_in};
 use rpin::device::{DeviceList, DeviceSpec};
-use rpin::model::RpinConfig;
-use rpin::train::{RunSettings, Trainer};
+use rpin::train::settings::RunArgs;
+use rpin::train::Trainer;
 
 #[derive(Parser)]
 #[command(
@@ -20,59 +19,10 @@ use rpin::train::{RunSettings, Trainer};
     allow_negative_numbers = true
 )]
 struct Args {
-    /// simb, simb-small, phyre, phyre-plan or phyre-small.
-    #[arg(long, default_value = "simb", value_parser = PossibleValuesParser::new(CONFIGS))]
-    config: String,
-    /// Optimiser steps, 1 to 10^8. The schedule (warmup, cosine decay, discount tau) spans them
-    /// unless --max-iters is given.
-    #[arg(long, default_value_t = 100_000, value_parser = u64_in::<1, 100_000_000>)]
-    steps: u64,
-    /// Batch size, 1 to 1024 (official: 200 for SimB, 40 for PHYRE).
-    #[arg(long, value_parser = usize_in::<1, 1024>)]
-    batch: Option<usize>,
-    /// Base learning rate, in (0, 1] (official: 1e-3 SimB, 2e-4 PHYRE).
-    #[arg(long, value_parser = positive::<1>)]
-    lr: Option<f64>,
-    /// L2 weight decay, in [0, 1].
-    #[arg(long, value_parser = non_negative::<1>)]
-    weight_decay: Option<f64>,
-    /// Warmup length in samples (official 40,000).
-    #[arg(long, value_parser = u64_in::<0, 1_000_000_000_000>)]
-    warmup: Option<u64>,
-    /// Schedule length in samples (default: steps x batch).
-    #[arg(long, value_parser = u64_in::<1, 1_000_000_000_000>)]
-    max_iters: Option<u64>,
-    /// Weight of the success classifier's loss, in [0, 1000] (official 0.02 for phyre-plan).
-    #[arg(long, value_parser = non_negative_f32::<1000>)]
-    seq_cls_loss_weight: Option<f32>,
-    /// Weight of the mask loss, in [0, 1000] (official 0.003 for PHYRE).
-    #[arg(long, value_parser = non_negative_f32::<1000>)]
-    mask_loss_weight: Option<f32>,
-    /// Final-step weight of the discounted position loss at the schedule's start, in (0, 1]
-    /// (official 0.01); 1 weights every step equally from the start, as at the end of a full
-    /// schedule.
-    #[arg(long, value_parser = positive::<1>)]
-    discount_tau: Option<f64>,
-    /// Rollout length in training, 1 to 100 (official 20 SimB, 5 PHYRE).
-    #[arg(long, value_parser = usize_in::<1, 100>)]
-    pred_size_train: Option<usize>,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// SimB: training videos (up to 100000). PHYRE: fold-0 train tasks used (0: all 1600).
-    #[arg(long, value_parser = usize_in::<0, 100_000>)]
-    train_videos: Option<usize>,
-    /// SimB: validation videos (up to 100000). PHYRE: fold-0 dev tasks used (0: all 400).
-    #[arg(long, value_parser = usize_in::<0, 100_000>)]
-    val_videos: Option<usize>,
-    /// PHYRE evaluation setup: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-    #[arg(long, default_value = "ball_within_template", value_parser = PossibleValuesParser::new(SETUPS))]
-    setup: String,
+    #[command(flatten)]
+    run: RunArgs,
     #[arg(long, default_value = "runs/default")]
     out: PathBuf,
-    /// Start from these weights (rpin or official, .safetensors or .pth) instead of random
-    /// ones.
-    #[arg(long)]
-    init: Option<PathBuf>,
     /// Continue from OUT/checkpoint.safetensors.
     #[arg(long)]
     resume: bool,
@@ -130,58 +80,15 @@ fn main() -> ExitCode {
             .num_threads(n)
             .build_global();
     }
-    let mut model = match RpinConfig::preset(&a.config) {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("train: error: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    if let Some(b) = a.batch {
-        model.solver.batch_size = b;
-    }
-    if let Some(v) = a.lr {
-        model.solver.base_lr = v;
-    }
-    if let Some(v) = a.weight_decay {
-        model.solver.weight_decay = v;
-    }
-    if let Some(v) = a.warmup {
-        model.solver.warmup_iters = v;
-    }
-    if let Some(v) = a.seq_cls_loss_weight {
-        model.loss.seq_cls_loss_weight = v;
-    }
-    if let Some(v) = a.mask_loss_weight {
-        model.loss.mask_loss_weight = v;
-    }
-    if let Some(v) = a.discount_tau {
-        model.loss.discount_tau = v;
-    }
-    if let Some(v) = a.pred_size_train {
-        model.pred_size_train = v;
-    }
-    let phyre = model.is_phyre();
-    let batch = model.solver.batch_size;
-    model.solver.max_iters = a.max_iters.unwrap_or(a.steps * batch as u64);
-    let settings = RunSettings {
-        model,
-        steps: a.steps,
-        batch,
-        seed: a.seed,
-        train_videos: a.train_videos.unwrap_or(if phyre { 0 } else { 1000 }),
-        val_videos: a.val_videos.unwrap_or(if phyre { 16 } else { 100 }),
-        setup: if phyre {
-            a.setup.clone()
-        } else {
-            String::new()
-        },
-        init: a.init.clone(),
-    };
     let fail = |e: String| {
         eprintln!("train: error: {e}");
         ExitCode::from(2)
     };
+    let settings = match a.run.settings() {
+        Ok(s) => s,
+        Err(e) => return fail(e),
+    };
+    let batch = settings.batch;
     // A device that is not there is bad input: refused before any data or file is made.
     let devices = a.devices.clone().map_or_else(|| vec![a.device], |d| d.0);
     for d in &devices {
@@ -194,9 +101,6 @@ fn main() -> ExitCode {
             "a batch of {batch} cannot be split over {} devices",
             devices.len()
         ));
-    }
-    if !phyre && (settings.train_videos == 0 || settings.val_videos == 0) {
-        return fail("--train-videos and --val-videos must be positive for SimB".into());
     }
     // A new run never writes over an old one.
     let holds_run = ["checkpoint.safetensors", "log.jsonl", "model.safetensors"]

@@ -81,6 +81,15 @@ pub struct PhyreSet {
 }
 
 /// Task indices of the split, in fold order.
+/// The paper's name of a setup: PHYRE-W (within-template) or PHYRE-C (cross-template).
+pub fn setup_label(setup: &str) -> &'static str {
+    if setup.contains("cross") {
+        "PHYRE-C"
+    } else {
+        "PHYRE-W"
+    }
+}
+
 pub fn split_tasks(setup: &str, split: &str) -> Result<Vec<usize>, SimError> {
     let fold = fold0(setup)?;
     let ids = match split {
@@ -458,4 +467,42 @@ pub fn fill_batch(
         b.labels.push(if x.solved { 1.0 } else { 0.0 });
     }
     Ok(b)
+}
+
+/// The bodies of a task as `rpin render phyre` draws them: the initial scene (with the red ball
+/// of `action`, if any), or the scene at 1 fps frame `frame` of the action's simulation.
+pub fn task_frame_bodies(
+    task_id: &str,
+    action: Option<crate::sim::phyre::Action>,
+    frame: Option<usize>,
+) -> Result<Vec<crate::sim::phyre::Body>, crate::sim::SimError> {
+    use crate::sim::phyre as ph;
+    let tasks = ph::load_tasks()?;
+    let task = tasks.get(task_id)?;
+    let bodies = match frame {
+        None => {
+            let ball = match action {
+                None => None,
+                Some(a) => match ph::place_ball(task, a)? {
+                    Ok(b) => Some(b),
+                    Err(why) => {
+                        return Err(crate::sim::SimError::InvalidAction(format!(
+                            "action is INVALID_INPUT for {task_id}: {why}"
+                        )))
+                    }
+                },
+            };
+            ph::scene_with_ball(task, ball)
+        }
+        Some(k) => {
+            let o = ph::simulate(task, action, 60, true)?;
+            if o.status == ph::Status::InvalidInput {
+                return Err(crate::sim::SimError::InvalidAction(format!(
+                    "action is INVALID_INPUT for {task_id}"
+                )));
+            }
+            o.posed_bodies(task, k)?
+        }
+    };
+    Ok(bodies)
 }

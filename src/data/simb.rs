@@ -5,19 +5,25 @@ use super::HostBatch;
 use crate::render::{render_simb_f32, simb_boxes};
 use crate::sim::simb::{generate, video_seed, SimbConfig, SimbVideo};
 use crate::sim::SimError;
+use serde::{Deserialize, Serialize};
 
 /// Fixed seeds of the paper protocol's splits (test seeds are never used for training).
 pub const TRAIN_SEED: u64 = 1_000;
 pub const TEST_SEED: u64 = 2_000;
 pub const TEST5_SEED: u64 = 3_000;
 
+/// A set of SimB videos; as JSON (`rpin sim simb`), `{"config": {...}, "videos": [...]}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimbSet {
+    #[serde(rename = "config")]
     pub cfg: SimbConfig,
     pub videos: Vec<SimbVideo>,
 }
 
 impl SimbSet {
+    /// `n` videos; video `i` uses seed [`video_seed`]`(seed, i)`.
     pub fn generate(cfg: &SimbConfig, n: usize, seed: u64) -> Result<Self, SimError> {
+        cfg.validate()?;
         let videos = (0..n)
             .map(|i| generate(cfg, video_seed(seed, i as u64)))
             .collect::<Result<Vec<_>, _>>()?;
@@ -38,6 +44,72 @@ impl SimbSet {
         }
         out
     }
+}
+
+/// Streams a dataset as JSON, [`SimbSet`]'s JSON,
+/// generating one video at a time (video `i` uses [`video_seed`]`(seed, i)`). Backs
+/// `rpin sim simb`.
+pub fn write_json<W: std::io::Write>(
+    mut out: W,
+    cfg: &SimbConfig,
+    videos: usize,
+    seed: u64,
+) -> Result<(), SimError> {
+    cfg.validate()?;
+    if videos == 0 {
+        return Err(SimError::OutOfRange("videos must be at least 1".into()));
+    }
+    let io = |e: std::io::Error| SimError::Io(e.to_string());
+    let js = |e: serde_json::Error| SimError::Io(e.to_string());
+    out.write_all(b"{\"config\":").map_err(io)?;
+    serde_json::to_writer(&mut out, cfg).map_err(js)?;
+    out.write_all(b",\"videos\":[").map_err(io)?;
+    for i in 0..videos {
+        if i > 0 {
+            out.write_all(b",").map_err(io)?;
+        }
+        let v = generate(cfg, video_seed(seed, i as u64))?;
+        serde_json::to_writer(&mut out, &v).map_err(js)?;
+    }
+    out.write_all(b"]}\n").map_err(io)?;
+    out.flush().map_err(io)
+}
+
+/// Frame `frame` of the video generated from `seed`, rendered at `scale` times the table
+/// resolution. Backs `rpin render simb`.
+pub fn video_frame(
+    cfg: &SimbConfig,
+    seed: u64,
+    frame: usize,
+    scale: usize,
+) -> Result<crate::render::RgbImage, SimError> {
+    cfg.validate()?;
+    if frame >= cfg.frames {
+        return Err(SimError::OutOfRange(format!(
+            "frame {frame} requested, the video has frames 0..{}",
+            cfg.frames
+        )));
+    }
+    if scale == 0 || scale > crate::render::MAX_SCALE {
+        return Err(SimError::OutOfRange(format!(
+            "scale must be in 1..={}, got {scale}",
+            crate::render::MAX_SCALE
+        )));
+    }
+    let pixels = cfg.width as u64 * cfg.height as u64 * (scale * scale) as u64;
+    if pixels > 1 << 26 {
+        return Err(SimError::OutOfRange(format!(
+            "a {}x{} image is too large",
+            cfg.width as u64 * scale as u64,
+            cfg.height as u64 * scale as u64
+        )));
+    }
+    let video = generate(cfg, seed)?;
+    Ok(crate::render::RgbImage {
+        width: cfg.width * scale as u32,
+        height: cfg.height * scale as u32,
+        data: crate::render::render_simb_scaled(cfg, &video.positions[frame], scale),
+    })
 }
 
 /// Normalised (xc, yc, w, h) of a pixel box with the official "+1" width convention.
@@ -127,4 +199,45 @@ pub fn fill_batch(
             .extend((0..objects).map(|o| if o < n_balls { 1.0 } else { 0.0 }));
     }
     b
+}
+
+/// The model's inputs for one history of `k` SimB states (ball positions in pixels), batch 1:
+/// the rendered frames and boxes, as [`fill_batch`] builds a window's.
+pub fn history_batch(
+    cfg: &SimbConfig,
+    history: Vec<Vec<[f32; 2]>>,
+    device: &burn::tensor::Device,
+) -> Result<crate::model::Batch, String> {
+    let (w, h) = (cfg.width as f32, cfg.height as f32);
+    for (t, state) in history.iter().enumerate() {
+        if let Some(q) = state
+            .iter()
+            .find(|q| !(q[0] >= -8.0 && q[1] >= -8.0 && q[0] <= w + 8.0 && q[1] <= h + 8.0))
+        {
+            return Err(format!("history frame {t}: ball at {q:?} is off the table"));
+        }
+    }
+    let (k, balls) = (history.len(), cfg.radius.len());
+    let set = SimbSet {
+        cfg: cfg.clone(),
+        videos: vec![SimbVideo {
+            velocities: vec![vec![[0.0; 2]; balls]; k],
+            positions: history,
+        }],
+    };
+    let b = fill_batch(&set, &[(0, 0)], &[], k, 0, balls);
+    let images = burn::tensor::Tensor::from_data(
+        burn::tensor::TensorData::new(b.images, [1, k, 3, b.height, b.width]),
+        device,
+    );
+    Ok(crate::model::Batch::new(images, &b.boxes, &b.valid, balls))
+}
+
+/// Predicted boxes (normalised xc, yc, w, h, flat) to flat pixel centres `[x, y, ...]`.
+pub fn box_centres_px(boxes: &[f32], cfg: &SimbConfig) -> Vec<f32> {
+    let (w, h) = (cfg.width as f32, cfg.height as f32);
+    boxes
+        .chunks_exact(4)
+        .flat_map(|b| norm_centre_to_px([b[0], b[1], b[2], b[3]], w, h))
+        .collect()
 }

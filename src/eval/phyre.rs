@@ -65,3 +65,51 @@ pub fn rows(
         },
     ])
 }
+
+/// The paper's protocol on PHYRE: T = 5 seconds, errors on [0, T] and [T, 2T].
+pub const SECONDS: usize = 5;
+
+/// Table 2 for `model` on the first `tasks` test tasks of fold 0 (0: all 500) of `setup`,
+/// simulating them once into `cache`.
+#[cfg(feature = "native")]
+pub fn table(
+    model: &Rpin,
+    setup: &str,
+    tasks: usize,
+    cache: &std::path::Path,
+    batch: usize,
+    device: &Device,
+) -> Result<String, String> {
+    use crate::data::phyre::{setup_label, GenSettings};
+    use crate::io::{err, progress_bar};
+    let t = SECONDS;
+    let mut g = GenSettings::new(setup, "test", 2 * t + 1);
+    g.max_tasks = tasks;
+    std::fs::create_dir_all(cache).map_err(|e| err(cache, e))?;
+    let path = cache.join(g.file_name());
+    let bar = progress_bar(0, "simulating", "test tasks");
+    let set = PhyreSet::load_or_generate(&path, &g, |d, n| {
+        bar.set_length(n as u64);
+        bar.set_position(d as u64)
+    })
+    .map_err(|e| e.to_string())?;
+    bar.finish_and_clear();
+    let total = set.samples.len();
+    if total == 0 {
+        return Err(format!("{}: no test samples to evaluate", path.display()));
+    }
+    let bar = progress_bar(total, "predicting", "samples");
+    let rows = rows(model, &set, 2 * t, batch, device, |d| {
+        bar.set_position(d as u64)
+    })?;
+    bar.finish_and_clear();
+    let caption = format!(
+        "{} fold 0: error x1000 of normalised box centres, {total} simulations ({:.0}% solved) \
+         of the first {} test tasks, k=1, T={t} s, model '{}'",
+        setup_label(setup),
+        100.0 * set.solved_fraction(),
+        if tasks == 0 { 500 } else { tasks },
+        model.cfg.name
+    );
+    Ok(super::simb::table(&rows, t, &caption))
+}

@@ -6,7 +6,7 @@ use burn::tensor::Device;
 use super::centre_errors;
 use crate::data::simb::{fill_batch, SimbSet};
 use crate::model::Rpin;
-use crate::sim::simb::constant_velocity_with_walls;
+use crate::sim::simb::SimbConfig;
 
 #[derive(Clone, Debug)]
 pub struct Row {
@@ -171,4 +171,105 @@ pub fn table_avg(rows: &[Row], t: usize, caption: &str) -> String {
         s += &format!("| {} | {:.3} |\n", r.method, r.mean(0, 2 * t));
     }
     s
+}
+
+/// The paper's Table 1 (SimB, 3 balls) and Table 3 (SimB-5, trained on 3) for `model`:
+/// `videos` test videos of each, `per_video` windows each, error columns of `t` steps.
+#[cfg(feature = "native")]
+pub fn tables(
+    model: &Rpin,
+    videos: usize,
+    per_video: usize,
+    batch: usize,
+    t: usize,
+    device: &Device,
+) -> Result<String, String> {
+    use crate::data::simb::{TEST5_SEED, TEST_SEED};
+    let k = model.cfg.input_size;
+    let mut out = String::new();
+    for (balls, seed) in [(3usize, TEST_SEED), (5, TEST5_SEED)] {
+        let set = SimbSet::generate(&SimbConfig::with_balls(balls), videos, seed)
+            .map_err(|e| e.to_string())?;
+        let windows = test_windows(&set, k, 2 * t, per_video);
+        if windows.is_empty() {
+            return Err(format!(
+                "no SimB-{balls} test window of {k} input and {} predicted frames fits a {}-frame video (lower --horizon)",
+                2 * t,
+                set.cfg.frames
+            ));
+        }
+        let bar = crate::io::progress_bar(windows.len(), &format!("SimB-{balls}"), "windows");
+        let mut rows = vec![model_row(
+            model,
+            &set,
+            &windows,
+            2 * t,
+            batch,
+            device,
+            |d| bar.set_position(d as u64),
+        )?];
+        bar.finish_and_clear();
+        rows.extend(baselines(&set, &windows, k, 2 * t));
+        let name = if balls == 3 {
+            "SimB".to_string()
+        } else {
+            format!("SimB-{balls}")
+        };
+        let caption = format!(
+            "{name}: error x1000 of normalised box centres, {} test windows ({videos} videos, seed {seed}), k={k}, T={t}",
+            windows.len()
+        );
+        out += &if balls == 3 {
+            table(&rows, t, &caption)
+        } else {
+            table_avg(&rows, t, &caption)
+        };
+        out += "\n";
+    }
+    Ok(out)
+}
+
+/// Baseline predictor: every ball flies at constant velocity and reflects exactly off the table
+/// walls (centre range `[r, W-1-r]`), ignoring ball-ball impacts. Returns the positions at
+/// `t = 1, ..., steps` frames after the given state (`steps` entries; the start is not repeated).
+/// `pos`, `vel` and `cfg.radius` must have the same length (missing radii count as 0).
+pub fn constant_velocity_with_walls(
+    cfg: &SimbConfig,
+    pos: &[[f32; 2]],
+    vel: &[[f32; 2]],
+    steps: usize,
+) -> Vec<Vec<[f32; 2]>> {
+    let n = pos.len().min(vel.len());
+    (1..=steps)
+        .map(|t| {
+            (0..n)
+                .map(|k| {
+                    let r = cfg.radius.get(k).copied().unwrap_or(0.0);
+                    let range = cfg.centre_range(r);
+                    let mut out = [0.0f32; 2];
+                    for a in 0..2 {
+                        let (lo, hi) = (range[a].0 as f64, range[a].1 as f64);
+                        let x = pos[k][a] as f64 + vel[k][a] as f64 * t as f64;
+                        out[a] = reflect_into(x, lo, hi) as f32;
+                    }
+                    out
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Folds `x` into `[lo, hi]` as a point bouncing elastically between the two walls.
+fn reflect_into(x: f64, lo: f64, hi: f64) -> f64 {
+    let len = hi - lo;
+    if len.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || !x.is_finite() {
+        return lo.max(x.min(hi));
+    }
+    let period = 2.0 * len;
+    let m = (x - lo).rem_euclid(period);
+    if m <= len {
+        lo + m
+    } else {
+        lo + period - m
+    }
 }

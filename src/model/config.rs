@@ -217,6 +217,37 @@ impl RpinConfig {
         self.name.starts_with("phyre")
     }
 
+    /// Why this model cannot read SimB tables of `width` x `height` RGB pixels, if it cannot.
+    pub fn check_simb_input(&self, width: usize, height: usize) -> Result<(), String> {
+        if self.is_phyre()
+            || self.image_channels != 3
+            || self.input_width != width
+            || self.input_height != height
+        {
+            return Err(format!(
+                "the model ('{}', {}x{}x{} images) is not a SimB model for a {width}x{height}x3 table",
+                self.name, self.input_width, self.input_height, self.image_channels
+            ));
+        }
+        Ok(())
+    }
+
+    /// Why this model cannot read PHYRE scenes (`size` x `size` RGB, one frame), if it cannot.
+    pub fn check_phyre_input(&self, size: usize) -> Result<(), String> {
+        if !self.is_phyre()
+            || self.image_channels != 3
+            || self.input_width != size
+            || self.input_height != size
+            || self.input_size != 1
+        {
+            return Err(format!(
+                "the model ('{}') is not a PHYRE model ({size}x{size} input, one history frame)",
+                self.name
+            ));
+        }
+        Ok(())
+    }
+
     pub fn has_mask(&self) -> bool {
         self.mask_size > 0
     }
@@ -279,112 +310,126 @@ impl RpinConfig {
 
     /// Builds a config from a parity fixture's `config.json` (the official code's settings).
     pub fn from_fixture_json(v: &serde_json::Value) -> Result<Self, String> {
-        let get = |k: &str| v.get(k).ok_or_else(|| format!("config.json lacks '{k}'"));
-        let uint = |k: &str| -> Result<usize, String> {
-            get(k)?
-                .as_u64()
-                .map(|x| x as usize)
-                .ok_or_else(|| format!("config.json '{k}' is not an unsigned integer"))
-        };
-        let float = |k: &str| -> Result<f64, String> {
-            get(k)?
-                .as_f64()
-                .ok_or_else(|| format!("config.json '{k}' is not a number"))
-        };
-        let backbone_name = get("backbone")?.as_str().unwrap_or_default().to_string();
-        let planes = get("backbone_inplanes/num_feats")?
-            .as_array()
-            .cloned()
-            .unwrap_or_default();
-        let hg = get("backbone_hourglass(depth,num_stacks,num_blocks)")?
-            .as_array()
-            .cloned()
-            .unwrap_or_default();
-        let idx = |a: &Vec<serde_json::Value>, i: usize, what: &str| -> Result<usize, String> {
-            a.get(i)
-                .and_then(|x| x.as_u64())
-                .map(|x| x as usize)
-                .ok_or_else(|| format!("config.json '{what}' is malformed"))
-        };
-        if !backbone_name.ends_with("_bn") {
+        let f = OfficialConfig::deserialize(v).map_err(|e| format!("config.json: {e}"))?;
+        if !f.backbone.ends_with("_bn") {
             return Err(format!(
-                "backbone '{backbone_name}' is not supported (only the BatchNorm hourglasses)"
+                "backbone '{}' is not supported (only the BatchNorm hourglasses)",
+                f.backbone
             ));
         }
-        if idx(&hg, 1, "backbone_hourglass")? != 1 {
+        let [depth, stacks, num_blocks] = f.hourglass;
+        if stacks != 1 {
             return Err("only one hourglass stack is supported".into());
         }
-        if get("roi_pool_aligned").ok().and_then(|x| x.as_bool()) == Some(true)
-            || get("roi_align_aligned").ok().and_then(|x| x.as_bool()) == Some(true)
-        {
+        if f.roi_pool_aligned || f.roi_align_aligned {
             return Err("RoIAlign with aligned=True is not what the official model uses".into());
         }
-        let mask = get("mask_head")?.as_bool().unwrap_or(false);
-        let cls = get("success_classifier")?.as_bool().unwrap_or(false);
-        let picked = if cls {
-            get("seq_picked_state_list")?
-                .as_array()
-                .ok_or("config.json 'seq_picked_state_list' is not a list")?
-                .iter()
-                .map(|x| x.as_u64().map(|x| x as usize).ok_or("bad picked state"))
-                .collect::<Result<Vec<_>, _>>()?
-        } else {
-            vec![]
-        };
-        let solver = get("solver")?;
-        let s = |k: &str| solver.get(k).and_then(|x| x.as_f64());
+        let s = &f.solver;
         let c = RpinConfig {
-            name: get("fixture")
-                .ok()
-                .and_then(|x| x.as_str())
-                .unwrap_or("fixture")
-                .to_string(),
-            image_channels: uint("image_channels")?,
-            input_height: uint("input_height")?,
-            input_width: uint("input_width")?,
+            name: f.fixture.unwrap_or_else(|| "fixture".into()),
+            image_channels: f.image_channels,
+            input_height: f.input_height,
+            input_width: f.input_width,
             backbone: BackboneConfig {
-                inplanes: idx(&planes, 0, "backbone_inplanes/num_feats")?,
-                num_feats: idx(&planes, 1, "backbone_inplanes/num_feats")?,
-                depth: idx(&hg, 0, "backbone_hourglass")?,
-                num_blocks: idx(&hg, 2, "backbone_hourglass")?,
+                inplanes: f.planes[0],
+                num_feats: f.planes[1],
+                depth,
+                num_blocks,
             },
-            ve_feat_dim: uint("ve_feat_dim")?,
-            in_feat_dim: uint("in_feat_dim")?,
-            input_size: uint("n_history(INPUT_SIZE)")?,
-            pred_size_train: uint("pred_size_train")?,
-            pred_size_test: uint("pred_size_test")?,
-            max_num_objs: uint("max_num_objs")?,
-            roi_pool_size: uint("roi_pool_size")?,
-            roi_pool_spatial_scale: float("roi_pool_spatial_scale")? as f32,
-            roi_pool_sampling_ratio: get("roi_pool_sampling_ratio")?
-                .as_i64()
-                .ok_or("bad roi_pool_sampling_ratio")? as i32,
-            n_extra_roi_f: uint("n_extra_roi_f")?,
-            n_extra_pred_f: uint("n_extra_pred_f")?,
-            n_extra_selfd_f: uint("n_extra_selfd_f")?,
-            n_extra_reld_f: uint("n_extra_reld_f")?,
-            n_extra_affector_f: uint("n_extra_affector_f")?,
-            n_extra_aggregator_f: uint("n_extra_aggregator_f")?,
-            extra_f_kernel: uint("extra_f_kernel")?,
-            extra_f_padding: uint("extra_f_padding")?,
+            ve_feat_dim: f.ve_feat_dim,
+            in_feat_dim: f.in_feat_dim,
+            input_size: f.input_size,
+            pred_size_train: f.pred_size_train,
+            pred_size_test: f.pred_size_test,
+            max_num_objs: f.max_num_objs,
+            roi_pool_size: f.roi_pool_size,
+            roi_pool_spatial_scale: f.roi_pool_spatial_scale,
+            roi_pool_sampling_ratio: f.roi_pool_sampling_ratio,
+            n_extra_roi_f: f.n_extra_roi_f,
+            n_extra_pred_f: f.n_extra_pred_f,
+            n_extra_selfd_f: f.n_extra_selfd_f,
+            n_extra_reld_f: f.n_extra_reld_f,
+            n_extra_affector_f: f.n_extra_affector_f,
+            n_extra_aggregator_f: f.n_extra_aggregator_f,
+            extra_f_kernel: f.extra_f_kernel,
+            extra_f_padding: f.extra_f_padding,
             interaction: Interaction::Conv,
-            mask_size: if mask { uint("mask_size")? } else { 0 },
-            seq_picked_states: picked,
+            mask_size: if f.mask_head { f.mask_size } else { 0 },
+            seq_picked_states: match (f.success_classifier, f.seq_picked_state_list) {
+                (false, _) => vec![],
+                (true, Some(p)) => p,
+                (true, None) => return Err("config.json lacks 'seq_picked_state_list'".into()),
+            },
             loss: LossConfig {
-                position_loss_weight: float("position_loss_weight")? as f32,
-                mask_loss_weight: float("mask_loss_weight")? as f32,
-                seq_cls_loss_weight: float("seq_cls_loss_weight")? as f32,
-                discount_tau: float("discount_tau")?,
+                position_loss_weight: f.position_loss_weight,
+                mask_loss_weight: f.mask_loss_weight,
+                seq_cls_loss_weight: f.seq_cls_loss_weight,
+                discount_tau: f.discount_tau,
             },
             solver: SolverConfig {
-                base_lr: s("BASE_LR").unwrap_or(1e-3),
-                weight_decay: s("WEIGHT_DECAY").unwrap_or(0.0),
-                warmup_iters: s("WARMUP_ITERS").unwrap_or(0.0).max(0.0) as u64,
-                max_iters: s("MAX_ITERS").ok_or("solver lacks MAX_ITERS")? as u64,
-                batch_size: s("BATCH_SIZE").unwrap_or(1.0) as usize,
+                base_lr: s.base_lr.unwrap_or(1e-3),
+                weight_decay: s.weight_decay.unwrap_or(0.0),
+                warmup_iters: s.warmup_iters.unwrap_or(0.0).max(0.0) as u64,
+                max_iters: s.max_iters as u64,
+                batch_size: s.batch_size.unwrap_or(1.0) as usize,
             },
         };
         c.validate()?;
         Ok(c)
     }
+}
+
+/// The official model settings as the parity fixtures' `config.json` records them.
+#[derive(Deserialize)]
+struct OfficialConfig {
+    fixture: Option<String>,
+    image_channels: usize,
+    input_height: usize,
+    input_width: usize,
+    backbone: String,
+    #[serde(rename = "backbone_inplanes/num_feats")]
+    planes: [usize; 2],
+    #[serde(rename = "backbone_hourglass(depth,num_stacks,num_blocks)")]
+    hourglass: [usize; 3],
+    ve_feat_dim: usize,
+    in_feat_dim: usize,
+    #[serde(rename = "n_history(INPUT_SIZE)")]
+    input_size: usize,
+    pred_size_train: usize,
+    pred_size_test: usize,
+    max_num_objs: usize,
+    roi_pool_size: usize,
+    roi_pool_spatial_scale: f32,
+    roi_pool_sampling_ratio: i32,
+    #[serde(default)]
+    roi_pool_aligned: bool,
+    #[serde(default)]
+    roi_align_aligned: bool,
+    n_extra_roi_f: usize,
+    n_extra_pred_f: usize,
+    n_extra_selfd_f: usize,
+    n_extra_reld_f: usize,
+    n_extra_affector_f: usize,
+    n_extra_aggregator_f: usize,
+    extra_f_kernel: usize,
+    extra_f_padding: usize,
+    mask_head: bool,
+    mask_size: usize,
+    success_classifier: bool,
+    seq_picked_state_list: Option<Vec<usize>>,
+    position_loss_weight: f32,
+    mask_loss_weight: f32,
+    seq_cls_loss_weight: f32,
+    discount_tau: f64,
+    solver: OfficialSolver,
+}
+
+#[derive(Deserialize)]
+#[serde(rename_all = "SCREAMING_SNAKE_CASE")]
+struct OfficialSolver {
+    base_lr: Option<f64>,
+    weight_decay: Option<f64>,
+    warmup_iters: Option<f64>,
+    max_iters: f64,
+    batch_size: Option<f64>,
 }

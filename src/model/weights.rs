@@ -19,34 +19,18 @@ pub struct HostTensor {
 }
 
 /// Everything that is wrong with a weights file, each problem named.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WeightsError {
     /// Not a weights file at all, or cut short.
+    #[error("unreadable weights: {0}")]
     Unreadable(String),
     /// Readable, but does not fit the model: every missing, unexpected or mis-shaped tensor.
+    #[error("weights do not fit the model ({} problems): {}", .0.len(), .0.join("; "))]
     Mismatch(Vec<String>),
     /// An rpin file made for another configuration.
+    #[error("weights for another model: {0}")]
     WrongConfig(String),
 }
-
-impl fmt::Display for WeightsError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            WeightsError::Unreadable(s) => write!(f, "unreadable weights: {s}"),
-            WeightsError::WrongConfig(s) => write!(f, "weights for another model: {s}"),
-            WeightsError::Mismatch(list) => {
-                write!(
-                    f,
-                    "weights do not fit the model ({} problems): ",
-                    list.len()
-                )?;
-                write!(f, "{}", list.join("; "))
-            }
-        }
-    }
-}
-
-impl std::error::Error for WeightsError {}
 
 pub type TensorMap = HashMap<String, HostTensor>;
 
@@ -248,6 +232,30 @@ pub fn load_file(
     from_tensors(tensors, &meta, expect, device)
 }
 
+/// Weights for `cfg`'s kind of model: SimB weights must be `cfg`; PHYRE weights may be of any
+/// size (an rpin file's own config decides, and it must be a PHYRE model; an official state
+/// dict, with no rpin config inside, is read as `cfg`).
+#[cfg(feature = "native")]
+pub fn load_file_for(
+    path: &std::path::Path,
+    cfg: &RpinConfig,
+    device: &Device,
+) -> Result<Rpin, WeightsError> {
+    if !cfg.is_phyre() {
+        return load_file(path, Some(cfg), device);
+    }
+    let (tensors, meta) = read_file(path)?;
+    let expect = (!meta.contains_key(FORMAT_KEY)).then_some(cfg);
+    let model = from_tensors(tensors, &meta, expect, device)?;
+    if !model.cfg.is_phyre() {
+        return Err(WeightsError::WrongConfig(format!(
+            "holds a '{}' model, not a PHYRE one",
+            model.cfg.name
+        )));
+    }
+    Ok(model)
+}
+
 struct Loader<'a> {
     src: &'a mut TensorMap,
     device: Device,
@@ -404,35 +412,29 @@ pub fn param_count(model: &mut Rpin) -> (usize, usize) {
 
 struct Exporter(Vec<(String, HostTensor)>);
 
-fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
-    t.to_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .unwrap_or_default()
+impl HostTensor {
+    fn of<const D: usize>(t: &Tensor<D>) -> Self {
+        HostTensor {
+            shape: t.dims().to_vec(),
+            data: t
+                .to_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .unwrap_or_default(),
+        }
+    }
 }
 
 impl Visitor for Exporter {
     fn tensor1(&mut self, name: &str, t: &mut Tensor<1>, _: Kind) {
-        self.0.push((
-            name.into(),
-            HostTensor {
-                shape: t.dims().to_vec(),
-                data: host(t),
-            },
-        ));
+        self.0.push((name.into(), HostTensor::of(t)));
     }
     fn tensor4(&mut self, name: &str, t: &mut Tensor<4>) {
-        self.0.push((
-            name.into(),
-            HostTensor {
-                shape: t.dims().to_vec(),
-                data: host(t),
-            },
-        ));
+        self.0.push((name.into(), HostTensor::of(t)));
     }
     fn linear_weight(&mut self, name: &str, t: &mut Tensor<2>) {
         let [din, dout] = t.dims();
-        let d = host(t);
+        let d = HostTensor::of(t).data;
         let mut tr = vec![0f32; d.len()];
         for i in 0..din {
             for o in 0..dout {

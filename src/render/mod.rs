@@ -11,8 +11,7 @@
 
 pub mod phyre;
 
-use crate::sim::simb::{generate, SimbConfig};
-use crate::sim::SimError;
+use crate::sim::simb::SimbConfig;
 
 /// Largest `scale` accepted by [`render_simb_video_frame`].
 pub const MAX_SCALE: usize = 64;
@@ -193,44 +192,15 @@ pub fn simb_boxes(cfg: &SimbConfig, positions: &[[f32; 2]]) -> Vec<[f32; 4]> {
         .collect()
 }
 
+/// RGB bytes to RGBA (opaque), as a canvas `ImageData` takes them.
+pub fn rgb_to_rgba(rgb: &[u8]) -> Vec<u8> {
+    rgb.chunks_exact(3)
+        .flat_map(|p| [p[0], p[1], p[2], 255])
+        .collect()
+}
+
 fn to_u8(v: &[f32]) -> Vec<u8> {
     v.iter()
         .map(|&x| (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8)
         .collect()
-}
-
-/// Frame `frame` of the video generated from `seed`, rendered at `scale` times the table
-/// resolution. Backs `rpin render simb`.
-pub fn render_simb_video_frame(
-    cfg: &SimbConfig,
-    seed: u64,
-    frame: usize,
-    scale: usize,
-) -> Result<RgbImage, SimError> {
-    cfg.validate()?;
-    if frame >= cfg.frames {
-        return Err(SimError::OutOfRange(format!(
-            "frame {frame} requested, the video has frames 0..{}",
-            cfg.frames
-        )));
-    }
-    if scale == 0 || scale > MAX_SCALE {
-        return Err(SimError::OutOfRange(format!(
-            "scale must be in 1..={MAX_SCALE}, got {scale}"
-        )));
-    }
-    let pixels = cfg.width as u64 * cfg.height as u64 * (scale * scale) as u64;
-    if pixels > 1 << 26 {
-        return Err(SimError::OutOfRange(format!(
-            "a {}x{} image is too large",
-            cfg.width as u64 * scale as u64,
-            cfg.height as u64 * scale as u64
-        )));
-    }
-    let video = generate(cfg, seed)?;
-    Ok(RgbImage {
-        width: cfg.width * scale as u32,
-        height: cfg.height * scale as u32,
-        data: render_simb_scaled(cfg, &video.positions[frame], scale),
-    })
 }

@@ -286,6 +286,25 @@ impl RpinObject {
     }
 }
 
+/// A box in 128-px model pixels (y up) in 256-px scene pixels (y up).
+pub fn model_box_to_scene(b: [f32; 4]) -> [f32; 4] {
+    let k = (SCENE_SIZE - 1) as f32 / (MODEL_SIZE - 1) as f32;
+    b.map(|v| v * k)
+}
+
+/// The inverse of [`RpinObject::box_xcycwh_normalised`], in scene pixels: a predicted
+/// `[xc, yc, w, h]` (normalised by 128) as `[x1, y1, x2, y2]` of the 256-px scene, y up.
+pub fn predicted_box_to_scene(b: [f32; 4]) -> [f32; 4] {
+    let s = MODEL_SIZE as f32;
+    let [xc, yc, w, h] = b.map(|v| v * s);
+    model_box_to_scene([
+        xc - 0.5 * (w - 1.0),
+        yc - 0.5 * (h - 1.0),
+        xc + 0.5 * (w - 1.0),
+        yc + 0.5 * (h - 1.0),
+    ])
+}
+
 /// Indices of the bodies RPIN models: every non-wall body whose colour is
 /// neither BLACK nor PURPLE (i.e. the dynamic objects), in scene order; the user
 /// ball, being last in `bodies`, comes last.
@@ -465,71 +484,4 @@ pub fn featurize(bodies: &[Body]) -> Vec<[f32; 14]> {
             f
         })
         .collect()
-}
-
-/// `rpin render phyre`: simulate (if a frame is asked) and render an upright
-/// `SCENE_SIZE` x `SCENE_SIZE` RGB frame.
-pub fn cli_frame(
-    task_id: &str,
-    action: Option<&str>,
-    frame: Option<usize>,
-) -> Result<Vec<u8>, crate::sim::SimError> {
-    use crate::sim::phyre as ph;
-    let tasks = ph::load_tasks()?;
-    let task = tasks.get(task_id)?;
-    let action = match action {
-        None => None,
-        Some(s) => Some(parse_action(s)?),
-    };
-    let bodies = match frame {
-        None => {
-            let ball = match action {
-                None => None,
-                Some(a) => match ph::place_ball(task, a)? {
-                    Ok(b) => Some(b),
-                    Err(why) => {
-                        return Err(crate::sim::SimError::InvalidAction(format!(
-                            "action is INVALID_INPUT for {task_id}: {why:?}"
-                        )))
-                    }
-                },
-            };
-            ph::scene_with_ball(task, ball)
-        }
-        Some(k) => {
-            let o = ph::simulate(task, action, 60, true)?;
-            if o.status == ph::Status::InvalidInput {
-                return Err(crate::sim::SimError::InvalidAction(format!(
-                    "action is INVALID_INPUT for {task_id}"
-                )));
-            }
-            o.posed_bodies(task, k)?
-        }
-    };
-    Ok(render_scene(&bodies))
-}
-
-/// Parse `"X,Y,R"` into an action; NaN/inf or malformed text is an error.
-pub fn parse_action(s: &str) -> Result<crate::sim::phyre::Action, crate::sim::SimError> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let bad = || {
-        crate::sim::SimError::InvalidAction(format!(
-            "action {s:?} must be X,Y,R with finite numbers"
-        ))
-    };
-    if parts.len() != 3 {
-        return Err(bad());
-    }
-    let mut v = [0f32; 3];
-    for (o, p) in v.iter_mut().zip(&parts) {
-        *o = p.parse::<f32>().map_err(|_| bad())?;
-        if !o.is_finite() {
-            return Err(bad());
-        }
-    }
-    Ok(crate::sim::phyre::Action {
-        x: v[0],
-        y: v[1],
-        r: v[2],
-    })
 }

@@ -190,13 +190,6 @@ pub struct SimbVideo {
     pub velocities: Vec<Vec<[f32; 2]>>,
 }
 
-/// A dataset as written by `rpin sim simb`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SimbDataset {
-    pub config: SimbConfig,
-    pub videos: Vec<SimbVideo>,
-}
-
 /// Seed of video `index` of a dataset generated from `seed` (SplitMix64 mixing).
 pub fn video_seed(seed: u64, index: u64) -> u64 {
     splitmix64(seed ^ splitmix64(index.wrapping_add(0x5EED_0F5E_ED00_0001)))
@@ -327,12 +320,11 @@ fn direction_sin_cos(k: u64, n: u64) -> (f64, f64) {
     }
 }
 
-fn taylor_sin(x: f64) -> f64 {
-    // x in [0, pi/2]: terms up to x^25 are far below f64 precision.
+/// The Taylor series of sin (`first` = x, odd powers) or cos (`first` = 1, even powers), for
+/// x in [0, pi/2]: terms past x^25 are far below f64 precision.
+fn taylor(x: f64, first: f64, first_power: f64) -> f64 {
     let x2 = x * x;
-    let mut term = x;
-    let mut sum = x;
-    let mut k = 1.0;
+    let (mut term, mut sum, mut k) = (first, first, first_power);
     for _ in 0..12 {
         term = -term * x2 / ((k + 1.0) * (k + 2.0));
         sum += term;
@@ -341,68 +333,26 @@ fn taylor_sin(x: f64) -> f64 {
     sum
 }
 
+fn taylor_sin(x: f64) -> f64 {
+    taylor(x, x, 1.0)
+}
+
 fn taylor_cos(x: f64) -> f64 {
-    let x2 = x * x;
-    let mut term = 1.0;
-    let mut sum = 1.0;
-    let mut k = 0.0;
-    for _ in 0..12 {
-        term = -term * x2 / ((k + 1.0) * (k + 2.0));
-        sum += term;
-        k += 2.0;
-    }
-    sum
+    taylor(x, 1.0, 0.0)
+}
+
+/// The ball a start state strikes: the first one moving (ball 0 if none is).
+pub fn struck_ball(velocities: &[[f32; 2]]) -> usize {
+    velocities
+        .iter()
+        .position(|v| v[0] != 0.0 || v[1] != 0.0)
+        .unwrap_or(0)
 }
 
 /// Generates one video from `seed`: random initial state as the paper, then [`simulate`].
 pub fn generate(cfg: &SimbConfig, seed: u64) -> Result<SimbVideo, SimError> {
     let (pos, vel) = initial_state(cfg, seed)?;
     simulate(cfg, &pos, &vel)
-}
-
-/// Generates `videos` videos; video `i` uses seed [`video_seed`]`(seed, i)`.
-pub fn generate_dataset(
-    cfg: &SimbConfig,
-    videos: usize,
-    seed: u64,
-) -> Result<SimbDataset, SimError> {
-    cfg.validate()?;
-    let videos = (0..videos)
-        .map(|i| generate(cfg, video_seed(seed, i as u64)))
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(SimbDataset {
-        config: cfg.clone(),
-        videos,
-    })
-}
-
-/// Streams a dataset as JSON, `{"config": {...}, "videos": [{"positions": .., "velocities": ..}]}`,
-/// generating one video at a time (video `i` uses [`video_seed`]`(seed, i)`). Backs
-/// `rpin sim simb`.
-pub fn write_dataset_json<W: std::io::Write>(
-    mut out: W,
-    cfg: &SimbConfig,
-    videos: usize,
-    seed: u64,
-) -> Result<(), SimError> {
-    cfg.validate()?;
-    if videos == 0 {
-        return Err(SimError::OutOfRange("videos must be at least 1".into()));
-    }
-    let io = |e: std::io::Error| SimError::Io(e.to_string());
-    let js = |e: serde_json::Error| SimError::Io(e.to_string());
-    out.write_all(b"{\"config\":").map_err(io)?;
-    serde_json::to_writer(&mut out, cfg).map_err(js)?;
-    out.write_all(b",\"videos\":[").map_err(io)?;
-    for i in 0..videos {
-        if i > 0 {
-            out.write_all(b",").map_err(io)?;
-        }
-        let v = generate(cfg, video_seed(seed, i as u64))?;
-        serde_json::to_writer(&mut out, &v).map_err(js)?;
-    }
-    out.write_all(b"]}\n").map_err(io)?;
-    out.flush().map_err(io)
 }
 
 /// Checks a user-supplied start: shapes, finiteness, centres inside the table, no overlap
@@ -673,51 +623,6 @@ pub fn trajectory_hash(video: &SimbVideo) -> u64 {
     h.finish()
 }
 
-/// Baseline predictor: every ball flies at constant velocity and reflects exactly off the table
-/// walls (centre range `[r, W-1-r]`), ignoring ball-ball impacts. Returns the positions at
-/// `t = 1, ..., steps` frames after the given state (`steps` entries; the start is not repeated).
-/// `pos`, `vel` and `cfg.radius` must have the same length (missing radii count as 0).
-pub fn constant_velocity_with_walls(
-    cfg: &SimbConfig,
-    pos: &[[f32; 2]],
-    vel: &[[f32; 2]],
-    steps: usize,
-) -> Vec<Vec<[f32; 2]>> {
-    let n = pos.len().min(vel.len());
-    (1..=steps)
-        .map(|t| {
-            (0..n)
-                .map(|k| {
-                    let r = cfg.radius.get(k).copied().unwrap_or(0.0);
-                    let range = cfg.centre_range(r);
-                    let mut out = [0.0f32; 2];
-                    for a in 0..2 {
-                        let (lo, hi) = (range[a].0 as f64, range[a].1 as f64);
-                        let x = pos[k][a] as f64 + vel[k][a] as f64 * t as f64;
-                        out[a] = reflect_into(x, lo, hi) as f32;
-                    }
-                    out
-                })
-                .collect()
-        })
-        .collect()
-}
-
-/// Folds `x` into `[lo, hi]` as a point bouncing elastically between the two walls.
-fn reflect_into(x: f64, lo: f64, hi: f64) -> f64 {
-    let len = hi - lo;
-    if len.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) || !x.is_finite() {
-        return lo.max(x.min(hi));
-    }
-    let period = 2.0 * len;
-    let m = (x - lo).rem_euclid(period);
-    if m <= len {
-        lo + m
-    } else {
-        lo + period - m
-    }
-}
-
 /// Total kinetic energy (unit masses): `sum 0.5 |v|^2`.
 pub fn kinetic_energy(vel: &[[f32; 2]]) -> f64 {
     vel.iter()
@@ -729,24 +634,6 @@ pub fn kinetic_energy(vel: &[[f32; 2]]) -> f64 {
 pub fn momentum(vel: &[[f32; 2]]) -> [f64; 2] {
     vel.iter()
         .fold([0.0, 0.0], |m, v| [m[0] + v[0] as f64, m[1] + v[1] as f64])
-}
-
-/// Measures SimB generation speed (paper config, one thread) for about `secs` seconds and
-/// returns videos per second.
-#[cfg(not(target_arch = "wasm32"))]
-pub fn bench_videos_per_sec(secs: f64) -> f64 {
-    let cfg = SimbConfig::paper();
-    let start = std::time::Instant::now();
-    let mut n = 0u64;
-    loop {
-        let v = generate(&cfg, video_seed(0xBE9C, n));
-        std::hint::black_box(&v);
-        n += 1;
-        let el = start.elapsed().as_secs_f64();
-        if el >= secs && n >= 1 {
-            return n as f64 / el;
-        }
-    }
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@ pub mod checkpoint;
 pub mod optim;
 pub mod parallel;
 pub mod plot;
+pub mod settings;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;

@@ -318,14 +318,7 @@ fn simb_panel(
         .map_err(e)?
         .label("paper (RPIN, 20M samples)")
         .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, RED.filled()));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FONT, 13))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(e)
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
 }
 
 fn phyre_panel(area: &Panel, m: &PhyreCurve) -> Result<(), String> {
@@ -358,9 +351,16 @@ fn phyre_panel(area: &Panel, m: &PhyreCurve) -> Result<(), String> {
             .label(label.as_str())
             .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, c.filled()));
     }
+    draw_legend(&mut chart, SeriesLabelPosition::UpperLeft)
+}
+
+fn draw_legend<'a, X: Ranged<ValueType = f64>, Y: Ranged<ValueType = f64>>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, Cartesian2d<X, Y>>,
+    at: SeriesLabelPosition,
+) -> Result<(), String> {
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(at)
         .label_font((FONT, 13))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)

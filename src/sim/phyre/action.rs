@@ -19,7 +19,7 @@ impl Action {
 }
 
 /// The red ball an action maps to: integer centre and radius in pixels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct UserBall {
     pub x: i32,
     pub y: i32,
@@ -34,13 +34,16 @@ impl UserBall {
 }
 
 /// Why an action is PHYRE-invalid (status INVALID_INPUT).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Invalid {
     /// A component outside `[0,1]`.
+    #[error("the action is outside [0, 1]")]
     OutOfRange,
     /// The unquantised ball is not inside the scene.
+    #[error("the ball does not fit inside the scene")]
     OutsideScene,
     /// The quantised ball overlaps scene body `usize` (walls included).
+    #[error("the ball overlaps body {0}")]
     Occludes(usize),
 }
 

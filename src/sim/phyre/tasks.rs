@@ -32,6 +32,13 @@ pub enum Color {
     LightRed = 7,
 }
 
+/// A colour reads as its RGB triple, as it is drawn.
+impl serde::Serialize for Color {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.rgb().serialize(s)
+    }
+}
+
 impl Color {
     /// From a PHYRE colour index.
     pub fn from_id(id: u8) -> Option<Color> {
@@ -70,7 +77,7 @@ pub const PALETTE: [[u8; 3]; 8] = [
 ];
 
 /// PHYRE `ShapeType`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
 #[repr(u8)]
 pub enum ShapeType {
     Undefined = 0,
@@ -94,7 +101,8 @@ impl ShapeType {
 }
 
 /// One convex shape of a body, in pixels relative to the body origin (unrotated).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Shape {
     Circle {
         radius: f64,
@@ -106,7 +114,7 @@ pub enum Shape {
 }
 
 /// A scene body (PHYRE thrift `Body`), pixels, y up.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Body {
     pub dynamic: bool,
     pub color: Color,
@@ -167,7 +175,7 @@ impl Body {
 }
 
 /// A task's goal: `body1` must be TOUCHING `body2` (indices into `bodies`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct Goal {
     pub body1: usize,
     pub body2: usize,
@@ -179,7 +187,7 @@ pub struct Goal {
 pub const RELATION_TOUCHING: u8 = 6;
 
 /// A PHYRE ball-tier task.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PhyreTask {
     /// `"TTTTT:III"`.
     pub task_id: String,

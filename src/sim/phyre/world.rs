@@ -48,6 +48,16 @@ pub enum Status {
     InvalidInput,
 }
 
+impl std::fmt::Display for Status {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Status::Solved => "solved",
+            Status::NotSolved => "not solved",
+            Status::InvalidInput => "invalid",
+        })
+    }
+}
+
 impl Status {
     /// PHYRE's integer code: 1 solved, -1 not solved, 0 invalid input.
     pub fn code(self) -> i8 {
