@@ -1,8 +1,10 @@
 //! rpin: Region Proposal Interaction Networks (Qi et al., ICLR 2021) in Rust.
 //!
-//! Data flows one way: `sim` (rapier2d worlds) -> `render` (model inputs, boxes, masks) ->
-//! `model` (burn) -> `data`, `eval`, `train` and the page.
+//! Data flows one way: `sim` (rapier2d worlds) -> `render` (pixels, boxes, masks) -> `data`
+//! (model inputs and targets) -> `model` (burn) -> `train`, `eval`, `plan` -> the command line
+//! and the page (`web`).
 
+pub mod bytes;
 pub mod data;
 pub mod eval;
 pub mod hash;

@@ -211,37 +211,8 @@ fn encode_block(task: usize, samples: &[PhyreSample]) -> Vec<u8> {
     out
 }
 
-struct Reader<'a> {
-    b: &'a [u8],
-    at: usize,
-}
-
-impl Reader<'_> {
-    fn take(&mut self, n: usize) -> Option<&[u8]> {
-        let s = self.b.get(self.at..self.at + n)?;
-        self.at += n;
-        Some(s)
-    }
-    fn u16(&mut self) -> Option<u16> {
-        self.take(2).map(|s| u16::from_le_bytes([s[0], s[1]]))
-    }
-    fn u32(&mut self) -> Option<u32> {
-        self.take(4)
-            .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
-    }
-    fn f32(&mut self) -> Option<f32> {
-        self.u32().map(f32::from_bits)
-    }
-    fn u64(&mut self) -> Option<u64> {
-        let s = self.take(8)?;
-        let mut a = [0u8; 8];
-        a.copy_from_slice(s);
-        Some(u64::from_le_bytes(a))
-    }
-}
-
 fn decode_payload(task: usize, n: usize, p: &[u8]) -> Option<Vec<PhyreSample>> {
-    let mut r = Reader { b: p, at: 0 };
+    let mut r = crate::bytes::Reader::new(p);
     let mut out = Vec::with_capacity(n);
     for _ in 0..n {
         let action = Action::new(r.f32()?, r.f32()?, r.f32()?);
@@ -262,7 +233,7 @@ fn decode_payload(task: usize, n: usize, p: &[u8]) -> Option<Vec<PhyreSample>> {
             frames,
         });
     }
-    (r.at == p.len()).then_some(out)
+    (r.pos() == p.len()).then_some(out)
 }
 
 /// What a cache file holds: its settings, the complete task blocks, where the valid part ends,
@@ -283,7 +254,7 @@ fn parse(bytes: &[u8]) -> Parsed {
         valid_len: 0,
         complete: false,
     };
-    let mut r = Reader { b: bytes, at: 0 };
+    let mut r = crate::bytes::Reader::new(bytes);
     if r.take(8) != Some(&MAGIC[..]) {
         return p;
     }
@@ -295,12 +266,12 @@ fn parse(bytes: &[u8]) -> Parsed {
         return p;
     };
     p.settings = Some(s);
-    p.valid_len = r.at;
+    p.valid_len = r.pos();
     while let Some(task) = r.u32() {
         if task == END {
-            p.complete = r.at == bytes.len();
+            p.complete = r.pos() == bytes.len();
             if p.complete {
-                p.valid_len = r.at;
+                p.valid_len = r.pos();
             }
             break;
         }
@@ -318,7 +289,7 @@ fn parse(bytes: &[u8]) -> Parsed {
         };
         p.samples.extend(samples);
         p.done_tasks += 1;
-        p.valid_len = r.at;
+        p.valid_len = r.pos();
     }
     p
 }

@@ -82,12 +82,9 @@ impl Init {
     }
 
     fn next_f32(&mut self) -> f32 {
-        // splitmix64: tiny, portable, and good enough for initial weights.
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
+        // SplitMix64: good enough for initial weights, and the same on every platform.
+        let z = crate::hash::splitmix64(self.state);
+        self.state = self.state.wrapping_add(crate::hash::SPLITMIX_STEP);
         (z >> 40) as f32 / (1u64 << 24) as f32
     }
 

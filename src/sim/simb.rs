@@ -192,14 +192,8 @@ pub struct SimbVideo {
 
 /// Seed of video `index` of a dataset generated from `seed` (SplitMix64 mixing).
 pub fn video_seed(seed: u64, index: u64) -> u64 {
+    use crate::hash::splitmix64;
     splitmix64(seed ^ splitmix64(index.wrapping_add(0x5EED_0F5E_ED00_0001)))
-}
-
-fn splitmix64(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// Initial ball positions and velocities, one `[x, y]` per ball.

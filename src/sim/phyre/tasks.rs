@@ -273,38 +273,26 @@ pub fn load_tasks() -> Result<&'static TaskSet, SimError> {
         .map_err(Clone::clone)
 }
 
-struct Reader<'a> {
-    buf: &'a [u8],
-    pos: usize,
-}
+/// [`crate::bytes::Reader`] whose short reads are task-file errors.
+struct Reader<'a>(crate::bytes::Reader<'a>);
 
 impl<'a> Reader<'a> {
     fn take(&mut self, n: usize) -> Result<&'a [u8], SimError> {
-        let end = self
-            .pos
-            .checked_add(n)
-            .filter(|&e| e <= self.buf.len())
-            .ok_or_else(|| {
-                SimError::BadTaskFile(format!(
-                    "truncated at byte {} (wanted {n} more of {})",
-                    self.pos,
-                    self.buf.len()
-                ))
-            })?;
-        let s = &self.buf[self.pos..end];
-        self.pos = end;
-        Ok(s)
+        let (at, len) = (self.0.pos(), self.0.len());
+        self.0
+            .take(n)
+            .ok_or_else(|| bad(format!("truncated at byte {at} (wanted {n} more of {len})")))
     }
     fn u8(&mut self) -> Result<u8, SimError> {
         Ok(self.take(1)?[0])
     }
     fn u16(&mut self) -> Result<u16, SimError> {
-        let b = self.take(2)?;
-        Ok(u16::from_le_bytes([b[0], b[1]]))
+        Ok(u16::from_le_bytes([self.u8()?, self.u8()?]))
     }
     fn u32(&mut self) -> Result<u32, SimError> {
-        let b = self.take(4)?;
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().unwrap_or_default(),
+        ))
     }
     fn str(&mut self, n: usize) -> Result<String, SimError> {
         let b = self.take(n)?;
@@ -408,7 +396,7 @@ fn check_convex_ccw(v: &[[f64; 2]]) -> Result<(), SimError> {
 /// Decode a task file in the `tasks.bin` format. Pure; errors are
 /// [`SimError::BadTaskFile`].
 pub fn parse_tasks(bytes: &[u8]) -> Result<TaskSet, SimError> {
-    let mut r = Reader { buf: bytes, pos: 0 };
+    let mut r = Reader(crate::bytes::Reader::new(bytes));
     if r.take(8)? != b"PHYRTSK1" {
         return Err(bad("missing PHYRTSK1 magic"));
     }
@@ -484,8 +472,8 @@ pub fn parse_tasks(bytes: &[u8]) -> Result<TaskSet, SimError> {
             bodies,
         });
     }
-    if r.pos != bytes.len() {
-        return Err(bad(format!("{} trailing bytes", bytes.len() - r.pos)));
+    if r.0.pos() != bytes.len() {
+        return Err(bad(format!("{} trailing bytes", bytes.len() - r.0.pos())));
     }
     Ok(TaskSet {
         tasks,
