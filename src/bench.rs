@@ -63,6 +63,11 @@ pub fn dummy_batch(cfg: &RpinConfig, batch: usize, device: &Device) -> Batch {
     Batch::new(images, &boxes, &vec![1.0; batch * o], o)
 }
 
+/// What `rpin bench model` times: SimB (k = 4) for T = 20 steps, PHYRE (k = 1) for T = 10.
+pub fn model_benchmarks() -> [(RpinConfig, usize); 2] {
+    [(RpinConfig::simb(), 20), (RpinConfig::phyre(), 10)]
+}
+
 #[derive(Clone, Copy, Debug, serde::Serialize)]
 pub struct ModelTimes {
     pub backbone_ms: f64,

@@ -115,12 +115,14 @@ pub struct PlanResult {
     pub hit_random: f64,
 }
 
-/// Target State and Hitting on `tasks` random tables (3 balls, seeds from `seed`).
+/// Target State and Hitting on `tasks` random tables (3 balls, seeds from `seed`);
+/// `progress` sees the tasks done.
 pub fn plan_simb(
     model: &Rpin,
     tasks: usize,
     seed: u64,
     device: &Device,
+    mut progress: impl FnMut(usize),
 ) -> Result<PlanResult, String> {
     let cfg = SimbConfig::with_balls(3);
     let cands = candidate_actions();
@@ -161,9 +163,8 @@ pub fn plan_simb(
             .unwrap_or(0);
         hm += hit_all(&truth[chosen].positions, 50) as usize;
         hr += hit_all(&truth[rng.random_range(0..cands.len())].positions, 50) as usize;
-        eprint!("\rplanning: {}/{tasks} tasks", task + 1);
+        progress(task + 1);
     }
-    eprintln!();
     let n = tasks.max(1) as f64;
     Ok(PlanResult {
         tasks,
@@ -172,6 +173,20 @@ pub fn plan_simb(
         hit_model: hm as f64 / n * 100.0,
         hit_random: hr as f64 / n * 100.0,
     })
+}
+
+/// [`plan_simb`]'s table, with a progress bar.
+#[cfg(feature = "native")]
+pub fn simb_table(
+    model: &Rpin,
+    tasks: usize,
+    seed: u64,
+    device: &Device,
+) -> Result<String, String> {
+    let bar = crate::io::progress_bar(tasks, "SimB planning", "tasks");
+    let r = plan_simb(model, tasks, seed, device, |d| bar.set_position(d as u64))?;
+    bar.finish_and_clear();
+    Ok(r.table())
 }
 
 impl PlanResult {

@@ -528,26 +528,6 @@ impl Model {
             Ok(result)
         })
     }
-
-    /// The success classifier's probability for each action of `actions` (flat `[x, y, r]`
-    /// triples, all valid on the task), in one batch.
-    #[wasm_bindgen(js_name = scorePhyre)]
-    pub fn score_phyre(&self, task_id: &str, actions: &[f32]) -> Result<Float32Array, JsValue> {
-        let t = phyre_task(task_id)?;
-        if actions.len() % 3 != 0 {
-            return Err(err("actions must be [x, y, r] triples"));
-        }
-        let actions = actions
-            .chunks_exact(3)
-            .map(|c| phyre_action(c[0], c[1], c[2]))
-            .collect::<Result<Vec<_>, _>>()?;
-        let balls = crate::plan::place_balls(t, &actions).map_err(err)?;
-        let model = &self.inner.model;
-        let scores =
-            crate::plan::score_balls(model, t, &balls, balls.len(), &model.device(), |_| {})
-                .map_err(err)?;
-        Ok(Float32Array::from(scores.as_slice()))
-    }
 }
 
 /// Checks a SimB input and queues the forward pass: `[1, T, O, 4]` boxes and the table.

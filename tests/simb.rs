@@ -4,11 +4,9 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rpin::data::simb::{write_json, SimbSet};
+use rpin::data::simb::{video_frame, write_json, SimbSet};
 use rpin::eval::simb::constant_velocity_with_walls;
-use rpin::render::{
-    ball_colour, exp_neg, render_simb, render_simb_f32, render_simb_video_frame, simb_boxes,
-};
+use rpin::render::{ball_colour, exp_neg, render_simb, render_simb_f32, simb_boxes};
 use rpin::sim::simb::{
     generate, initial_state, kinetic_energy, momentum, simulate, trajectory_hash, video_seed,
     SimbConfig, SimbVideo,
@@ -598,16 +596,16 @@ fn rendering_matches_official_formula() {
 #[test]
 fn video_frame_render_helper() {
     let cfg = SimbConfig::paper();
-    let img = render_simb_video_frame(&cfg, 3, 10, 4).unwrap();
+    let img = video_frame(&cfg, 3, 10, 4).unwrap();
     assert_eq!((img.width, img.height), (256, 256));
     assert_eq!(img.data.len(), 256 * 256 * 3);
     assert!(img.data.contains(&255));
     assert!(matches!(
-        render_simb_video_frame(&cfg, 3, 100, 1),
+        video_frame(&cfg, 3, 100, 1),
         Err(SimError::OutOfRange(_))
     ));
     assert!(matches!(
-        render_simb_video_frame(&cfg, 3, 0, 0),
+        video_frame(&cfg, 3, 0, 0),
         Err(SimError::OutOfRange(_))
     ));
 }
@@ -783,9 +781,10 @@ mod cli {
             "4",
         ]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let d: SimbSet = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        let d: rpin::data::simb::SimbSet =
+            serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
         assert_eq!(d.videos.len(), 3);
-        assert_eq!(d.config.radius.len(), 4);
+        assert_eq!(d.cfg.radius.len(), 4);
         let cfg = rpin::sim::simb::SimbConfig::with_balls(4);
         assert_eq!(
             d.videos[1],

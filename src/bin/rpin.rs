@@ -354,7 +354,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
         Cmd::Bench(BenchCmd::Model { reps, device }) => {
             let device = rpin::device::open(device)?;
-            for (cfg, steps) in [(RpinConfig::simb(), 20), (RpinConfig::phyre(), 10)] {
+            for (cfg, steps) in rpin::bench::model_benchmarks() {
                 let t = rpin::bench::model_times(&cfg, steps, reps, &device)?;
                 println!(
                     "{}: backbone_ms {:.2} rollout_step_ms {:.2} rollout_ms {:.2} (T={steps}, batch 1)",
@@ -450,7 +450,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                     &device,
                 )?
             } else {
-                rpin::plan::plan_simb(&model, tasks, seed, &device)?.table()
+                rpin::plan::simb_table(&model, tasks, seed, &device)?
             };
             print!("{table}");
         }
