@@ -333,19 +333,7 @@ function tick(now) {
 // ---------------------------------------------------------------------------------------------
 // Drawing.
 
-let drawQueued = false;
-function redraw() {
-  if (drawQueued) return;
-  drawQueued = true;
-  requestAnimationFrame(() => {
-    drawQueued = false;
-    try {
-      drawTable();
-    } catch (e) {
-      showError(e);
-    }
-  });
-}
+const redraw = D.onNextFrame(drawTable, showError);
 
 function drawTable() {
   const canvas = $("table");

@@ -239,3 +239,21 @@ export function swatch(canvas, colour, k, predicted) {
   ctx.lineTo(w - 2, h / 2);
   ctx.stroke();
 }
+
+/** A function that runs `paint` at the next animation frame, once however often it is called
+ * before then; what `paint` throws goes to `onError`. */
+export function onNextFrame(paint, onError) {
+  let queued = false;
+  return () => {
+    if (queued) return;
+    queued = true;
+    requestAnimationFrame(() => {
+      queued = false;
+      try {
+        paint();
+      } catch (e) {
+        onError(e);
+      }
+    });
+  };
+}

@@ -1,6 +1,6 @@
 // The PHYRE tab: task browser, place the red ball, simulate, compare RPIN's predicted boxes with
 // the simulator's, and the success verdict. Compute runs in the worker (see worker.js).
-import { fit } from "./draw.js";
+import { fit, onNextFrame } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const SIZE = 256;
@@ -190,6 +190,13 @@ export function setupPhyre(ctx) {
     play();
   }
 
+  // What the classifier said, in words: within 5 points of 50 % it has no opinion.
+  function modelVerdict(score) {
+    const pct = Math.round(score * 100);
+    if (Math.abs(score - 0.5) < 0.05) return { text: `undecided (${pct} %)`, says: null };
+    return { text: `predicted ${score > 0.5 ? "success" : "failure"} (${pct} %)`, says: score > 0.5 };
+  }
+
   function verdict() {
     const sim = P.shot.sim;
     const box = $("phyre-verdict");
@@ -197,18 +204,19 @@ export function setupPhyre(ctx) {
     const solved = sim.status === "solved";
     const a = document.createElement("span");
     a.className = solved ? "yes" : "no";
-    a.textContent = solved ? "✓ Solved" : "✗ Not solved";
-    box.append("Simulator: ", a, solved ? ` after ${(sim.steps / 60).toFixed(1)} s.` : " within 1000 steps.");
+    a.textContent = solved ? `solved after ${(sim.steps / 60).toFixed(1)} s` : "not solved within 1000 steps";
+    box.append("Simulator: ", a, ".");
     $("phyre-sim").textContent = `${sim.status}, ${sim.steps} steps`;
     const p = P.shot.prediction;
     if (p) {
       $("phyre-pred").textContent = `${p.ms.toFixed(0)} ms (encode 1 + ${STEPS} steps)`;
       if (Number.isFinite(p.score)) {
-        const yes = p.score >= 0.5;
+        const m = modelVerdict(p.score);
         const b = document.createElement("span");
-        b.className = yes === solved ? "yes" : "no";
-        b.textContent = `${Math.round(p.score * 100)}% success`;
-        box.append(" Model: ", b, yes === solved ? " (agrees)." : " (disagrees).");
+        b.className = m.says === null ? "" : m.says === solved ? "yes" : "no";
+        b.textContent = m.text;
+        const agree = m.says === null ? "" : m.says === solved ? ", as the simulator found" : ", unlike the simulator";
+        box.append(" Model: ", b, `${agree}.`);
       }
     }
   }
@@ -247,19 +255,7 @@ export function setupPhyre(ctx) {
   // -------------------------------------------------------------------------------------------
   // Drawing.
 
-  let queued = false;
-  function draw() {
-    if (queued) return;
-    queued = true;
-    requestAnimationFrame(() => {
-      queued = false;
-      try {
-        paint();
-      } catch (e) {
-        showError(e);
-      }
-    });
-  }
+  const draw = onNextFrame(paint, showError);
 
   function paint() {
     const { ctx: g, w } = fit(canvas);
