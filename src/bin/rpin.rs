@@ -46,7 +46,11 @@ enum Cmd {
         /// Only templates whose number is even or odd (held-out checks).
         #[arg(long, value_parser = ["even", "odd"])]
         templates: Option<String>,
-        /// Print every disagreeing (task, action).
+        /// Box2D trajectories (trajectories.json format): also report the position error of
+        /// the dynamic bodies after 1, 3 and 10 s. May be repeated.
+        #[arg(long)]
+        trajectories: Vec<PathBuf>,
+        /// Print every disagreeing (task, action) and every trajectory's errors.
         #[arg(long)]
         verbose: bool,
     },
@@ -309,19 +313,15 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         Cmd::PhyreAgree {
             labels,
             templates,
+            trajectories,
             verbose,
         } => {
-            use rpin::sim::phyre;
+            use rpin::eval::agree;
             let bytes = rpin::io::read(&labels)?;
-            let mut l = phyre::parse_labels(&String::from_utf8_lossy(&bytes))
+            let mut l = agree::parse_labels(&String::from_utf8_lossy(&bytes))
                 .map_err(|e| io_err(&labels, e))?;
             if let Some(sel) = &templates {
-                let even = sel == "even";
-                l.tasks.retain(|id, _| {
-                    id.get(..5)
-                        .and_then(|t| t.parse::<u32>().ok())
-                        .is_some_and(|t| t.is_multiple_of(2) == even)
-                });
+                l.retain_templates(sel == "even");
             }
             if l.tasks.values().all(|v| v.is_empty()) {
                 return Err(format!(
@@ -330,9 +330,17 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                     templates.map_or(String::new(), |t| format!(" in {t} templates"))
                 ));
             }
-            let tasks = phyre::load_tasks().map_err(|e| e.to_string())?;
-            let res = phyre::agree_all(tasks, &l, &phyre::SimParams::default())
-                .map_err(|e| e.to_string())?;
+            let traj = trajectories
+                .iter()
+                .map(|p| {
+                    let b = rpin::io::read(p)?;
+                    agree::parse_trajectories(&String::from_utf8_lossy(&b))
+                        .map_err(|e| io_err(p, e))
+                })
+                .collect::<Result<Vec<_>, String>>()?;
+            let tasks = rpin::sim::phyre::load_tasks().map_err(|e| e.to_string())?;
+            let params = rpin::sim::phyre::SimParams::default();
+            let res = agree::agree_all(tasks, &l, &params).map_err(|e| e.to_string())?;
             if verbose {
                 for r in &res {
                     if !r.disagreements.is_empty() {
@@ -340,13 +348,25 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                     }
                 }
             }
-            println!("{}", phyre::report(&res));
+            for (t, p) in traj.iter().zip(&trajectories) {
+                let errs = agree::trajectory_errors(tasks, t, &params).map_err(|e| io_err(p, e))?;
+                if verbose {
+                    for e in &errs {
+                        println!("{e}");
+                    }
+                }
+                println!(
+                    "{}: {}",
+                    p.display(),
+                    agree::trajectory_line(&agree::summarize(&errs))
+                );
+            }
+            println!("{}", agree::report(&res));
         }
         Cmd::Bench(BenchCmd::Sim { secs }) => {
             println!("simb_videos_per_s {:.1}", bench_videos_per_sec(secs));
-            let r =
-                rpin::sim::phyre::bench::bench_sim(1000, &rpin::sim::phyre::SimParams::default())
-                    .map_err(|e| e.to_string())?;
+            let r = rpin::bench::phyre::bench_sim(1000, &rpin::sim::phyre::SimParams::default())
+                .map_err(|e| e.to_string())?;
             println!("{r}");
         }
         Cmd::Bench(BenchCmd::Model { reps, device }) => {

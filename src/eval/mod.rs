@@ -1,5 +1,6 @@
 //! Evaluation as the paper reports it.
 
+pub mod agree;
 #[cfg(feature = "native")]
 pub mod phyre;
 pub mod simb;

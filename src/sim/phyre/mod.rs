@@ -48,10 +48,3 @@ pub use world::{
     trajectory_hash, BodyState, Frame, Outcome, PhyreWorld, SimParams, Status, FPS, MAX_STEPS,
     PIXELS_IN_METER, STEPS_FOR_SOLUTION,
 };
-
-pub mod agree;
-pub use agree::{
-    agree_all, agree_pairs, agree_task, parse_labels, report, Confusion, Labels, TaskAgreement,
-};
-#[cfg(feature = "native")]
-pub mod bench;
