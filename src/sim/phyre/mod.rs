@@ -28,8 +28,10 @@
 //! damped contacts, a 0.01 m contact skin on polygons (Box2D's polygon
 //! radius), Box2D's 1 m/s restitution threshold and "no speculative contacts
 //! between dynamic bodies" applied with a contact-modification hook, rapier's
-//! own sleeping off (it froze bodies Box2D keeps moving) and an exact early
-//! exit once Box2D would have put the whole world to sleep.
+//! own sleeping off (it froze bodies Box2D keeps moving) and Box2D's island
+//! sleeping done here instead (a group of touching bodies, all still for 0.5 s,
+//! stops until an awake body touches it), with an exact early exit once the
+//! whole world sleeps.
 
 pub mod action;
 pub mod tasks;

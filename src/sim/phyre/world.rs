@@ -138,6 +138,11 @@ pub struct SimParams {
     /// Let bodies spin faster than rapier's default ~45 deg/substep clamp
     /// (Box2D clamps at 90 deg/step).
     pub allow_fast_rotation: bool,
+    /// Box2D's island sleeping: a group of dynamic bodies joined by touching
+    /// contacts whose every member has been still (`freeze_*` tolerances) for
+    /// `freeze_time` stops until an awake body touches it, even while other
+    /// bodies move elsewhere (`b2Island::Solve`; `b2World::Solve` wakes it).
+    pub island_sleep: bool,
 }
 
 impl Default for SimParams {
@@ -180,6 +185,7 @@ impl Default for SimParams {
             allow_fast_rotation: true,
             friction_in_bias_pass: true,
             dynamic_speculative: false,
+            island_sleep: true,
         }
     }
 }
@@ -219,6 +225,7 @@ impl SimParams {
             "warmstart_coefficient" => self.warmstart_coefficient = f()?,
             "restitution_velocity_threshold" => self.restitution_velocity_threshold = f()?,
             "allow_fast_rotation" => self.allow_fast_rotation = b()?,
+            "island_sleep" => self.island_sleep = b()?,
             "friction_in_bias_pass" => self.friction_in_bias_pass = b()?,
             "dynamic_speculative" => self.dynamic_speculative = b()?,
             _ => {
@@ -404,11 +411,18 @@ pub struct PhyreWorld {
     world: PhysicsWorld,
     handles: Vec<RigidBodyHandle>,
     dynamic: Vec<RigidBodyHandle>,
+    dynamic_colliders: Vec<Vec<ColliderHandle>>,
     goal: GoalCheck,
     params: SimParams,
     angles: Vec<f64>,
     hooks: RestitutionThreshold,
+    /// Per dynamic body (index into `dynamic`): Box2D's `m_sleepTime`.
     still: Vec<f32>,
+    /// Per dynamic body: asleep in Box2D's sense, with the pose it fell asleep in.
+    asleep: Vec<Option<Pose>>,
+    /// Touching pairs of dynamic bodies (indices into `dynamic`) at the current poses:
+    /// the contact graph Box2D's next step builds its islands from.
+    touching: Vec<(usize, usize)>,
 }
 
 impl PhyreWorld {
@@ -518,24 +532,91 @@ impl PhyreWorld {
             dynamic_speculative: params.dynamic_speculative,
         };
         let still = vec![0.0; dynamic.len()];
-        Ok(PhyreWorld {
+        let asleep = vec![None; dynamic.len()];
+        let mut w = PhyreWorld {
             world,
             handles,
             dynamic,
+            dynamic_colliders: Vec::new(),
             goal,
             params: *params,
             angles,
             hooks,
             still,
-        })
+            asleep,
+            touching: Vec::new(),
+        };
+        w.dynamic_colliders = w
+            .dynamic
+            .iter()
+            .map(|h| w.world.bodies[*h].colliders().to_vec())
+            .collect();
+        w.update_touching();
+        Ok(w)
     }
 
     /// One 1/60 s world step.
     pub fn step(&mut self) {
+        if self.params.island_sleep {
+            self.wake_touched();
+        }
         if self.params.uses_hook() {
             self.world.step_with_events(&self.hooks, &());
         } else {
             self.world.step();
+        }
+        // Rapier moved the bodies Box2D would have left asleep: put them back.
+        for (k, pose) in self.asleep.iter().enumerate() {
+            if let Some(pose) = pose {
+                let rb = &mut self.world.bodies[self.dynamic[k]];
+                rb.set_position(*pose, false);
+                rb.set_linvel(Vector::ZERO, false);
+                rb.set_angvel(0.0, false);
+            }
+        }
+    }
+
+    /// Box2D's island search wakes every sleeping body that an awake body touches
+    /// (directly or through other touching bodies), with its sleep timer reset.
+    fn wake_touched(&mut self) {
+        if self.asleep.iter().all(Option::is_none) {
+            return;
+        }
+        loop {
+            let mut woke = false;
+            for &(a, b) in &self.touching {
+                let (sa, sb) = (self.asleep[a].is_some(), self.asleep[b].is_some());
+                if sa != sb {
+                    let k = if sa { a } else { b };
+                    self.asleep[k] = None;
+                    self.still[k] = 0.0;
+                    woke = true;
+                }
+            }
+            if !woke {
+                break;
+            }
+        }
+    }
+
+    /// Recompute the touching pairs of dynamic bodies at the current poses.
+    fn update_touching(&mut self) {
+        self.touching.clear();
+        if !self.params.island_sleep {
+            return;
+        }
+        let n = self.dynamic.len();
+        for a in 0..n {
+            for b in a + 1..n {
+                let t = self.dynamic_colliders[a].iter().any(|&ca| {
+                    self.dynamic_colliders[b]
+                        .iter()
+                        .any(|&cb| self.colliders_touching(ca, cb))
+                });
+                if t {
+                    self.touching.push((a, b));
+                }
+            }
         }
     }
 
@@ -579,9 +660,10 @@ impl PhyreWorld {
         }
     }
 
-    /// Update the Box2D-style stillness timers after a step; true when the
-    /// whole world would be asleep in Box2D (every dynamic body still for
-    /// `freeze_time`), or rapier put every dynamic body to sleep.
+    /// Update the Box2D sleep timers after a step and put still islands to
+    /// sleep; true when the whole world is asleep in Box2D's sense (every
+    /// dynamic body still for `freeze_time`), or rapier put every dynamic body
+    /// to sleep.
     pub fn update_frozen(&mut self) -> bool {
         let dt = 1.0 / FPS as f32;
         let lin2 = self.params.freeze_linear_tolerance * self.params.freeze_linear_tolerance;
@@ -589,6 +671,9 @@ impl PhyreWorld {
         let mut all = true;
         let mut all_sleeping = true;
         for (k, &h) in self.dynamic.iter().enumerate() {
+            if self.asleep[k].is_some() {
+                continue;
+            }
             let rb = &self.world.bodies[h];
             all_sleeping &= rb.is_sleeping();
             let v = rb.linvel();
@@ -600,7 +685,50 @@ impl PhyreWorld {
             }
             all &= self.still[k] >= self.params.freeze_time;
         }
+        if self.params.island_sleep && !all {
+            self.sleep_still_islands();
+        }
+        self.update_touching();
         all || all_sleeping
+    }
+
+    /// Box2D's `b2Island::Solve` sleep rule on the islands of this step (the
+    /// touching graph at its start): an island sleeps once its least-still
+    /// member has been still for `freeze_time`.
+    fn sleep_still_islands(&mut self) {
+        let n = self.dynamic.len();
+        // Union-find over the touching pairs.
+        let mut parent: Vec<usize> = (0..n).collect();
+        fn root(p: &mut [usize], mut i: usize) -> usize {
+            while p[i] != i {
+                p[i] = p[p[i]];
+                i = p[i];
+            }
+            i
+        }
+        for &(a, b) in &self.touching {
+            let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+            parent[ra] = rb;
+        }
+        let mut min_still = vec![f32::INFINITY; n];
+        for k in 0..n {
+            let r = root(&mut parent, k);
+            let s = if self.asleep[k].is_some() {
+                f32::INFINITY
+            } else {
+                self.still[k]
+            };
+            min_still[r] = min_still[r].min(s);
+        }
+        for k in 0..n {
+            let r = root(&mut parent, k);
+            if self.asleep[k].is_none() && min_still[r] >= self.params.freeze_time {
+                let rb = &mut self.world.bodies[self.dynamic[k]];
+                rb.set_linvel(Vector::ZERO, false);
+                rb.set_angvel(0.0, false);
+                self.asleep[k] = Some(*rb.position());
+            }
+        }
     }
 
     /// Current poses (pixels), angles unwrapped across steps.
