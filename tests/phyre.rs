@@ -2,6 +2,7 @@
 //! PHYRE ball-tier sandbox tests. Reference data: `tests/fixtures/` (subsets of
 //! PHYRE 0.2.2 Box2D output, Apache-2.0, see the fixtures' `meta`).
 
+use rpin::eval::agree;
 use rpin::render::phyre::{
     featurize, model_input, render_indices, render_scene, rpin_object_indices, rpin_objects,
     MASK_SIZE, MODEL_SIZE,
@@ -12,6 +13,17 @@ use rpin::sim::phyre::{
     Shape, ShapeType, SimParams, Status, UserBall,
 };
 use rpin::sim::SimError;
+
+/// Bounds of the shared-data checks, a margin below what this build measures (dev labels:
+/// solved F1 0.842, worst template recall 0.167 (00022), worst precision 0.286 (00006);
+/// trajectories: mean error 0.08 / 0.05 px after 1 s, 1.76 / 2.88 px after 3 s, worst 0.70 px
+/// after 1 s).
+const DEV_MIN_F1: f64 = 0.82;
+const DEV_MIN_RECALL: f64 = 0.15;
+const DEV_MIN_PRECISION: f64 = 0.25;
+const TRAJ_MAX_MEAN_1S: f64 = 0.25;
+const TRAJ_MAX_WORST_1S: f64 = 1.5;
+const TRAJ_MAX_MEAN_3S: f64 = 4.0;
 
 const TRAJ: &str = include_str!("fixtures/phyre_trajectories.json");
 const LABELS: &str = include_str!("fixtures/phyre_labels_200.json");
@@ -54,6 +66,46 @@ fn png_indices(b: &str) -> Vec<u8> {
 
 fn traj() -> serde_json::Value {
     serde_json::from_str(TRAJ).unwrap()
+}
+
+/// Every reference run of the trajectory fixture: its task, the fixture entry and the red ball
+/// PHYRE placed for its action (checked against the fixture's `user_ball`).
+fn reference_runs() -> Vec<(&'static PhyreTask, serde_json::Value, UserBall)> {
+    let tasks = load_tasks().unwrap();
+    let mut v = traj();
+    let runs = v["trajectories"].as_array_mut().unwrap();
+    runs.drain(..)
+        .map(|t| {
+            let task = tasks.get(t["task_id"].as_str().unwrap()).unwrap();
+            let ball = place_ball(task, action_of(&t["action"])).unwrap().unwrap();
+            let ub = &t["user_ball"];
+            let want = |k: &str| ub[k].as_i64().unwrap() as i32;
+            assert_eq!(
+                (ball.x, ball.y, ball.radius),
+                (want("x"), want("y"), want("radius")),
+                "{}",
+                task.task_id
+            );
+            (task, t, ball)
+        })
+        .collect()
+}
+
+/// A file of the shared PHYRE data (`../shared/phyre/NAME`). Missing: a failure under
+/// `CI=true` (the fixtures must be there), otherwise `None` and a line saying what is skipped.
+fn shared_fixture(name: &str) -> Option<String> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/phyre")
+        .join(name);
+    match std::fs::read_to_string(&path) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            let ci = std::env::var("CI").is_ok_and(|v| v == "true");
+            assert!(!ci, "{}: {e} (required when CI=true)", path.display());
+            eprintln!("skipped: {} is missing ({e})", path.display());
+            None
+        }
+    }
 }
 
 fn action_of(v: &serde_json::Value) -> Action {
@@ -417,22 +469,10 @@ fn frames_follow_phyre_stride_convention() {
 #[test]
 fn free_fall_matches_box2d_frame_one() {
     // Frame 1 (after 61 steps) of every reference run: falling bodies agree.
-    let v = traj();
-    let tasks = load_tasks().unwrap();
     let mut checked = 0;
-    for t in v["trajectories"].as_array().unwrap() {
-        let task = tasks.get(t["task_id"].as_str().unwrap()).unwrap();
+    for (task, t, ball) in reference_runs() {
         let o = simulate(task, Some(action_of(&t["action"])), 60, true).unwrap();
-        let ub = &t["user_ball"];
-        let ball = o.user_ball.unwrap();
-        assert_eq!(
-            (ball.x as i64, ball.y as i64, ball.radius as i64),
-            (
-                ub["x"].as_i64().unwrap(),
-                ub["y"].as_i64().unwrap(),
-                ub["radius"].as_i64().unwrap()
-            )
-        );
+        assert_eq!(o.user_ball, Some(ball));
         // The user ball's first second is usually free fall; compare when the
         // reference ball fell exactly 61*62/2 g dt^2.
         let r = t["frame1_bodies"].as_array().unwrap().last().unwrap();
@@ -499,10 +539,7 @@ fn early_exit_when_asleep_does_not_change_outcomes() {
 
 #[test]
 fn render_matches_phyre_initial_images_exactly() {
-    let v = traj();
-    let tasks = load_tasks().unwrap();
-    for t in v["trajectories"].as_array().unwrap() {
-        let task = tasks.get(t["task_id"].as_str().unwrap()).unwrap();
+    for (task, t, ball) in reference_runs() {
         let want = png_indices(t["image_initial_no_action_png"].as_str().unwrap());
         assert_eq!(
             render_indices(&task.bodies),
@@ -510,7 +547,6 @@ fn render_matches_phyre_initial_images_exactly() {
             "{} without ball",
             task.task_id
         );
-        let ball = place_ball(task, action_of(&t["action"])).unwrap().unwrap();
         let bodies = phyre::scene_with_ball(task, Some(ball));
         let want = png_indices(t["image_initial_with_ball_png"].as_str().unwrap());
         assert_eq!(render_indices(&bodies), want, "{} with ball", task.task_id);
@@ -520,12 +556,8 @@ fn render_matches_phyre_initial_images_exactly() {
 #[test]
 fn render_of_box2d_poses_matches_phyre_frame_images() {
     // Poses are stored with 4 decimals, so allow a handful of edge pixels.
-    let v = traj();
-    let tasks = load_tasks().unwrap();
     let mut worst = 0;
-    for t in v["trajectories"].as_array().unwrap() {
-        let task = tasks.get(t["task_id"].as_str().unwrap()).unwrap();
-        let ball = place_ball(task, action_of(&t["action"])).unwrap().unwrap();
+    for (task, t, ball) in reference_runs() {
         let mut bodies = phyre::scene_with_ball(task, Some(ball));
         for (b, p) in bodies
             .iter_mut()
@@ -851,4 +883,60 @@ fn rpin_frames_follow_the_simulation() {
     // The red ball (last object) falls: its box moves down between frames 0 and 1.
     let last = n - 1;
     assert!(frames[1].objects[last].box_xyxy[1] < frames[0].objects[last].box_xyxy[1]);
+}
+
+// ---------------------------------------------------------------- Box2D agreement (shared data)
+
+#[test]
+fn solved_agreement_on_shared_dev_labels_per_template() {
+    // PHYRE's Box2D statuses of 100 tasks (4 per template) x 500 actions.
+    let Some(json) = shared_fixture("labels_dev.json") else {
+        return;
+    };
+    let labels = agree::parse_labels(&json).unwrap();
+    assert_eq!(labels.tasks.len(), 100);
+    let res = agree::agree_all(load_tasks().unwrap(), &labels, &SimParams::default()).unwrap();
+    let total = agree::total(&res);
+    assert_eq!(total.n(), 50_000);
+    // Validity is PHYRE's exact rule: never a disagreement there.
+    assert_eq!(total.invalid_agreement(), 1.0, "{:?}", total.m);
+    let f1 = total.solved_f1();
+    assert!(f1 >= DEV_MIN_F1, "solved F1 {f1:.4} < {DEV_MIN_F1}");
+    // Each template where a side solves at least 5 actions (recall where Box2D does,
+    // precision where we do): one template's regression must not hide in the mean.
+    for (t, c) in agree::by_template(&res) {
+        if c.box2d_solved() >= 5 {
+            let r = c.solved_recall();
+            assert!(r >= DEV_MIN_RECALL, "{t}: solved recall {r:.3} ({:?})", c.m);
+        }
+        if c.ours_solved() >= 5 {
+            let p = c.solved_precision();
+            assert!(
+                p >= DEV_MIN_PRECISION,
+                "{t}: solved precision {p:.3} ({:?})",
+                c.m
+            );
+        }
+    }
+}
+
+#[test]
+fn positions_follow_shared_box2d_trajectories() {
+    for name in ["trajectories.json", "trajectories_extra.json"] {
+        let Some(json) = shared_fixture(name) else {
+            continue;
+        };
+        let traj = agree::parse_trajectories(&json).unwrap();
+        let errs =
+            agree::trajectory_errors(load_tasks().unwrap(), &traj, &SimParams::default()).unwrap();
+        assert_eq!(errs.len(), traj.trajectories.len());
+        let s = agree::summarize(&errs);
+        let line = agree::trajectory_line(&s);
+        // After 1 s nearly every run is still going, and the bodies have met at most a
+        // bounce or two: within a pixel or so of Box2D on average.
+        assert!(s[0].runs >= errs.len() * 9 / 10, "{name}: {line}");
+        assert!(s[0].mean_px <= TRAJ_MAX_MEAN_1S, "{name}: {line}");
+        assert!(s[0].worst_px <= TRAJ_MAX_WORST_1S, "{name}: {line}");
+        assert!(s[1].mean_px <= TRAJ_MAX_MEAN_3S, "{name}: {line}");
+    }
 }
