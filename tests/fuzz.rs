@@ -248,10 +248,10 @@ proptest! {
         let labels = labels.trim_end();
         let c = cut % labels.len();
         if labels.is_char_boundary(c) {
-            prop_assert!(rpin::sim::phyre::parse_labels(&labels[..c]).is_err());
+            prop_assert!(rpin::eval::agree::parse_labels(&labels[..c]).is_err());
         }
         let flipped = damaged(labels.as_bytes(), &f);
-        let _ = rpin::sim::phyre::parse_labels(&String::from_utf8_lossy(&flipped));
+        let _ = rpin::eval::agree::parse_labels(&String::from_utf8_lossy(&flipped));
         let tasks = rpin::sim::phyre::tasks::TASKS_BIN;
         prop_assert!(rpin::sim::phyre::parse_tasks(&tasks[..cut % tasks.len()]).is_err());
         let _ = rpin::sim::phyre::parse_tasks(&damaged(tasks, &f));

@@ -339,6 +339,9 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 })
                 .collect::<Result<Vec<_>, String>>()?;
             let tasks = rpin::sim::phyre::load_tasks().map_err(|e| e.to_string())?;
+            for (t, p) in traj.iter().zip(&trajectories) {
+                agree::check_trajectories(tasks, t).map_err(|e| io_err(p, e))?;
+            }
             let params = rpin::sim::phyre::SimParams::default();
             let res = agree::agree_all(tasks, &l, &params).map_err(|e| e.to_string())?;
             if verbose {

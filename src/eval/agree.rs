@@ -333,6 +333,23 @@ pub fn parse_trajectories(json: &str) -> Result<Trajectories, SimError> {
         .map_err(|e| SimError::BadArgument(format!("not a trajectories file: {e}")))
 }
 
+/// Check that every trajectory names a known task and poses all its bodies (walls and the user
+/// ball included), so that a bad file is refused before any simulation.
+pub fn check_trajectories(tasks: &TaskSet, traj: &Trajectories) -> Result<(), SimError> {
+    for t in &traj.trajectories {
+        let n = tasks.get(&t.task_id)?.bodies.len() + 1;
+        if let Some(f) = t.frames_stride60.iter().find(|f| f.bodies.len() != n) {
+            return Err(SimError::BadArgument(format!(
+                "{}: step {} poses {} bodies, the task with its ball has {n}",
+                t.task_id,
+                f.step_index,
+                f.bodies.len()
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Seconds at which positions are compared: frame `60 s` (after `60 s + 1` steps).
 pub const TRAJECTORY_SECONDS: [usize; 3] = [1, 3, 10];
 
