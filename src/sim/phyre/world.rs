@@ -605,9 +605,23 @@ impl PhyreWorld {
         if !self.params.island_sleep {
             return;
         }
+        // The graph is read next step only to wake a sleeping body or to put an island to
+        // sleep, which needs every member still for `freeze_time`: while no body is asleep
+        // and none can reach that by the next step, skip the distance queries.
+        // Likewise a pair of two awake bodies that cannot sleep next step decides nothing.
+        let dt = 1.0 / FPS as f32;
         let n = self.dynamic.len();
+        let matters: Vec<bool> = (0..n)
+            .map(|k| self.asleep[k].is_some() || self.still[k] + dt >= self.params.freeze_time)
+            .collect();
+        if !matters.contains(&true) {
+            return;
+        }
         for a in 0..n {
             for b in a + 1..n {
+                if !(matters[a] || matters[b]) {
+                    continue;
+                }
                 let t = self.dynamic_colliders[a].iter().any(|&ca| {
                     self.dynamic_colliders[b]
                         .iter()
@@ -685,7 +699,10 @@ impl PhyreWorld {
             }
             all &= self.still[k] >= self.params.freeze_time;
         }
-        if self.params.island_sleep && !all {
+        // An island sleeps only when all its members are still long enough.
+        let candidate = (0..self.dynamic.len())
+            .any(|k| self.asleep[k].is_none() && self.still[k] >= self.params.freeze_time);
+        if self.params.island_sleep && !all && candidate {
             self.sleep_still_islands();
         }
         self.update_touching();
