@@ -13,7 +13,7 @@ pub mod phyre;
 
 use crate::sim::simb::SimbConfig;
 
-/// Largest `scale` accepted by [`render_simb_video_frame`].
+/// Largest `scale` accepted by [`crate::data::simb::video_frame`].
 pub const MAX_SCALE: usize = 64;
 
 /// An RGB u8 image, row-major HxWx3.
