@@ -427,12 +427,14 @@ async fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, JsValue> {
     }
 }
 
-/// A PHYRE prediction, less its boxes (a `Float32Array` set beside).
+/// A PHYRE prediction, less its boxes and masks (`Float32Array`s set beside).
 #[derive(Serialize)]
 struct PhyrePrediction {
-    /// The success probability, or NaN (as `null`) without a classifier.
+    /// The success probability, or NaN without a classifier.
     score: f32,
     objects: usize,
+    /// Side of each object's predicted mask (0: the model predicts none).
+    mask_size: usize,
 }
 
 #[wasm_bindgen]
@@ -503,28 +505,42 @@ impl Model {
         })
     }
 
-    /// Predicts a PHYRE rollout for an action; resolves to `{boxes: Float32Array, score,
-    /// objects}`: `steps` x objects x `[x1, y1, x2, y2]` in scene pixels, y up, objects in
-    /// `phyreSimulate` order; `score` the success probability (NaN without a classifier).
+    /// Predicts a PHYRE rollout for an action; resolves to `{boxes, masks, score, objects,
+    /// mask_size}`: `boxes` `steps` x objects x `[x1, y1, x2, y2]` in scene pixels, y up,
+    /// objects in `phyreSimulate` order; `masks` `steps` x objects x `mask_size`^2
+    /// probabilities, row 0 at the box's bottom (empty without a mask head); `score` the
+    /// success probability (NaN without a classifier).
     #[wasm_bindgen(js_name = predictPhyre)]
     pub fn predict_phyre(&self, task_id: &str, x: f32, y: f32, r: f32, steps: usize) -> Promise {
         let inner = self.inner.clone();
         let queued = phyre_forward(&inner.model, task_id, x, y, r, steps);
         wasm_bindgen_futures::future_to_promise(async move {
-            let (boxes, score, objects) = queued?;
-            let v = host(boxes).await?;
-            let o = v.len() / (4 * steps);
-            let boxes: Vec<f32> = (0..steps)
-                .flat_map(|t| (0..objects).map(move |i| (t * o + i) * 4))
-                .flat_map(|at| predicted_box_to_scene([v[at], v[at + 1], v[at + 2], v[at + 3]]))
+            let (out, objects) = queued?;
+            let boxes = crate::data::unpad_objects(&host(out.boxes).await?, steps, objects, 4);
+            let boxes: Vec<f32> = boxes
+                .chunks_exact(4)
+                .flat_map(|b| predicted_box_to_scene([b[0], b[1], b[2], b[3]]))
                 .collect();
-            let score = match score {
+            let score = match out.score {
                 Some(s) => host(s).await?.first().copied().unwrap_or(f32::NAN),
                 None => f32::NAN,
             };
+            let mask_size = inner.model.cfg.mask_size;
+            let masks = match out.masks {
+                Some(m) => {
+                    let per = mask_size * mask_size;
+                    crate::data::unpad_objects(&host(m).await?, steps, objects, per)
+                }
+                None => Vec::new(),
+            };
             drop(inner);
-            let result = to_js(&PhyrePrediction { score, objects })?;
+            let result = to_js(&PhyrePrediction {
+                score,
+                objects,
+                mask_size,
+            })?;
             js_sys::Reflect::set(&result, &"boxes".into(), &Float32Array::from(&boxes[..]))?;
+            js_sys::Reflect::set(&result, &"masks".into(), &Float32Array::from(&masks[..]))?;
             Ok(result)
         })
     }
@@ -569,13 +585,13 @@ fn phyre_forward(
     y: f32,
     r: f32,
     steps: usize,
-) -> Result<(Tensor<4>, Option<Tensor<1>>, usize), JsValue> {
+) -> Result<(crate::model::Outputs, usize), JsValue> {
     check_steps(steps)?;
     let t = phyre_task(task_id)?;
     let (batch, objects) =
         crate::plan::action_inputs(model, t, phyre_action(x, y, r)?).map_err(err)?;
     let out = model.forward(&batch, steps, false, None).map_err(err)?;
-    Ok((out.boxes, out.score, objects))
+    Ok((out, objects))
 }
 
 /// "Solve with the model" on one task, a step at a time so that the page can show progress and

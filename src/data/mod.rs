@@ -63,6 +63,18 @@ impl HostBatch {
     }
 }
 
+/// The first `objects` objects of each of `steps` steps of a flat `[T, O, per_object]` output
+/// (the model pads every sample to its own object count).
+pub fn unpad_objects(v: &[f32], steps: usize, objects: usize, per_object: usize) -> Vec<f32> {
+    let padded = v.len() / (steps * per_object).max(1);
+    (0..steps)
+        .flat_map(|t| {
+            let at = t * padded * per_object;
+            v[at..at + objects.min(padded) * per_object].iter().copied()
+        })
+        .collect()
+}
+
 /// Host batch to model batch and targets on `device`.
 pub fn to_device(b: &HostBatch, device: &Device) -> (Batch, Targets) {
     let images: Tensor<5> = Tensor::from_data(
