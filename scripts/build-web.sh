@@ -10,6 +10,9 @@
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# The native binary below is built with the caller's RUSTFLAGS, not the wasm ones.
+native=(env -u RUSTFLAGS)
+[ -z "${RUSTFLAGS+set}" ] || native=(env RUSTFLAGS="$RUSTFLAGS")
 export RUSTFLAGS="${RUSTFLAGS:-} -C target-feature=+simd128"
 
 build() { # out-dir features [VAR=value ...]
@@ -63,88 +66,13 @@ fi
 
 # The page loads a float16 copy of the SimB weights: half the download, which keeps wasm + SimB
 # weights under 8 MB; the predicted centres move by about 0.01 px. RPIN_WEB_F16=0 ships float32.
+# The copy is written by the native binary (`rpin model export --f16`); cargo builds it if it
+# is missing or older than the sources, and does nothing otherwise.
 simb_weights=$([ -f weights/simb.safetensors ] && echo '"weights/simb.safetensors"' || echo null)
 rm -f pkg/simb.f16.safetensors
 if [ "${RPIN_WEB_F16:-1}" = 1 ] && [ -f weights/simb.safetensors ]; then
-  node --input-type=module - weights/simb.safetensors pkg/simb.f16.safetensors <<'JS'
-import { readFileSync, writeFileSync } from "node:fs";
-const [src, dst] = process.argv.slice(2);
-const buf = readFileSync(src);
-const n = Number(buf.readBigUInt64LE(0));
-const header = JSON.parse(buf.subarray(8, 8 + n).toString());
-const f = new Float32Array(1), u = new Uint32Array(f.buffer);
-function half(x) { // round to nearest, ties to even
-  f[0] = x;
-  const b = u[0], s = (b >>> 16) & 0x8000, e8 = (b >>> 23) & 0xff;
-  let m = b & 0x7fffff;
-  if (e8 === 0xff) return s | 0x7c00 | (m ? 0x200 : 0);
-  const e = e8 - 127 + 15;
-  if (e >= 31) return s | 0x7c00;
-  let sh = 13, h;
-  if (e <= 0) { if (e < -10) return s; m |= 0x800000; sh = 14 - e; h = m >>> sh; }
-  else h = (e << 10) | (m >>> 13);
-  const rem = m & ((1 << sh) - 1), mid = 1 << (sh - 1);
-  if (rem > mid || (rem === mid && h & 1)) h++;
-  return s | h;
-}
-const out = {}, parts = [];
-let off = 0;
-for (const [name, t] of Object.entries(header)) {
-  if (name === "__metadata__") { out[name] = t; continue; }
-  const raw = buf.subarray(8 + n + t.data_offsets[0], 8 + n + t.data_offsets[1]);
-  let data = Buffer.from(raw), dtype = t.dtype;
-  if (dtype === "F32") {
-    const h = new Uint16Array(raw.length / 4);
-    for (let i = 0; i < h.length; i++) h[i] = half(raw.readFloatLE(4 * i));
-    data = Buffer.from(h.buffer);
-    dtype = "F16";
-  }
-  out[name] = { dtype, shape: t.shape, data_offsets: [off, off + data.length] };
-  off += data.length;
-  parts.push(data);
-}
-// The converted tensors get their own checksum, computed as src/model/weights.rs does: FNV-1a
-// (64 bit) over each tensor in name order (name, dtype, shape, bytes, each length-prefixed),
-// then every other metadata entry in key order.
-function checksum(tensors, meta) {
-  let h = 0xcbf29ce484222325n;
-  const eat = (bytes) => {
-    for (const b of bytes) h = BigInt.asUintN(64, (h ^ BigInt(b)) * 0x100000001b3n);
-  };
-  const u64 = (v) => {
-    const b = Buffer.alloc(8);
-    b.writeBigUInt64LE(BigInt(v));
-    return b;
-  };
-  const field = (bytes) => {
-    eat(u64(bytes.length));
-    eat(bytes);
-  };
-  const order = (a, b) => (a < b ? -1 : a > b ? 1 : 0);
-  for (const [name, t] of [...tensors].sort((a, b) => order(a[0], b[0]))) {
-    field(Buffer.from(name));
-    field(Buffer.from(t.dtype));
-    field(Buffer.concat(t.shape.map(u64)));
-    field(t.data);
-  }
-  for (const k of Object.keys(meta).filter((k) => k !== "rpin_checksum").sort(order)) {
-    field(Buffer.from(k));
-    field(Buffer.from(meta[k]));
-  }
-  return "fnv1a64:" + h.toString(16).padStart(16, "0");
-}
-if (out.__metadata__ && out.__metadata__.rpin_checksum) {
-  const tensors = Object.entries(out)
-    .filter(([name]) => name !== "__metadata__")
-    .map(([name, t], i) => [name, { ...t, data: parts[i] }]);
-  out.__metadata__.rpin_checksum = checksum(tensors, out.__metadata__);
-}
-let hj = Buffer.from(JSON.stringify(out));
-hj = Buffer.concat([hj, Buffer.alloc((8 - (hj.length % 8)) % 8, 0x20)]);
-const len = Buffer.alloc(8);
-len.writeBigUInt64LE(BigInt(hj.length));
-writeFileSync(dst, Buffer.concat([len, hj, ...parts]));
-JS
+  "${native[@]}" cargo build --release --bin rpin
+  "${CARGO_TARGET_DIR:-target}/release/rpin" model export --checkpoint weights/simb.safetensors --out pkg/simb.f16.safetensors --f16
   simb_weights='"pkg/simb.f16.safetensors"'
 fi
 

@@ -263,6 +263,10 @@ enum ModelCmd {
         checkpoint: PathBuf,
         #[arg(long)]
         out: PathBuf,
+        /// Store every tensor as float16 (rounded to nearest, ties to even): the page's
+        /// half-size copy.
+        #[arg(long)]
+        f16: bool,
     },
 }
 
@@ -413,8 +417,12 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             rpin::train::plot::plot_learning_curve(&manifest, &out)?;
             println!("wrote {}", out.display());
         }
-        Cmd::Model(ModelCmd::Export { checkpoint, out }) => {
-            let info = rpin::train::checkpoint::export_weights(&checkpoint, &out)?;
+        Cmd::Model(ModelCmd::Export {
+            checkpoint,
+            out,
+            f16,
+        }) => {
+            let info = rpin::train::checkpoint::export_weights(&checkpoint, &out, f16)?;
             println!("{info}");
         }
         Cmd::Plan {

@@ -463,35 +463,66 @@ pub const CONFIG_KEY: &str = "rpin_config";
 /// Serialises named tensors as safetensors with the given metadata and their checksum.
 pub fn write_safetensors(
     tensors: &[(String, HostTensor)],
+    metadata: BTreeMap<String, String>,
+) -> Result<Vec<u8>, String> {
+    let encoded = tensors
+        .iter()
+        .map(|(n, t)| {
+            let bytes = t.data.iter().flat_map(|v| v.to_le_bytes()).collect();
+            (n.clone(), safetensors::Dtype::F32, t.shape.clone(), bytes)
+        })
+        .collect();
+    write_encoded(encoded, metadata)
+}
+
+/// Tensors already encoded as (name, dtype, shape, little-endian bytes), serialised with the
+/// metadata and their checksum.
+fn write_encoded(
+    tensors: Vec<(String, safetensors::Dtype, Vec<usize>, Vec<u8>)>,
     mut metadata: BTreeMap<String, String>,
 ) -> Result<Vec<u8>, String> {
     use safetensors::tensor::{serialize, TensorView};
-    let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
-        .iter()
-        .map(|(n, t)| {
-            (
-                n.clone(),
-                t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
-                t.shape.clone(),
-            )
-        })
-        .collect();
     let sum = checksum(
-        bytes
+        tensors
             .iter()
-            .map(|(n, b, s)| (n.as_str(), "F32".to_string(), s.as_slice(), b.as_slice())),
+            .map(|(n, d, s, b)| (n.as_str(), format!("{d:?}"), s.as_slice(), b.as_slice())),
         &metadata,
     );
     metadata.insert(CHECKSUM_KEY.into(), sum);
-    let views = bytes
+    let views = tensors
         .iter()
-        .map(|(n, b, s)| {
-            TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+        .map(|(n, d, s, b)| {
+            TensorView::new(*d, s.clone(), b)
                 .map(|v| (n.clone(), v))
                 .map_err(|e| e.to_string())
         })
         .collect::<Result<Vec<_>, _>>()?;
     serialize(views, Some(metadata.into_iter().collect())).map_err(|e| e.to_string())
+}
+
+/// A weights file with every tensor rounded to float16 (to nearest, ties to even: IEEE 754's
+/// default, which `half` implements), metadata unchanged and a checksum of the new bytes. Half
+/// the download for the page; a value beyond float16's range (65504) is an error rather than an
+/// infinity the loader would refuse later.
+pub fn to_f16(bytes: &[u8]) -> Result<Vec<u8>, WeightsError> {
+    let (tensors, meta) = read_safetensors(bytes)?;
+    let mut named: Vec<(String, HostTensor)> = tensors.into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut encoded = Vec::with_capacity(named.len());
+    for (name, t) in named {
+        let mut raw = Vec::with_capacity(2 * t.data.len());
+        for &v in &t.data {
+            let h = half::f16::from_f32(v);
+            if v.is_finite() && !h.is_finite() {
+                return Err(WeightsError::Unreadable(format!(
+                    "tensor {name} holds {v}, beyond float16's range"
+                )));
+            }
+            raw.extend_from_slice(&h.to_le_bytes());
+        }
+        encoded.push((name, safetensors::Dtype::F16, t.shape, raw));
+    }
+    write_encoded(encoded, meta).map_err(WeightsError::Unreadable)
 }
 
 /// rpin's weights file: the official-named tensors plus the config that built them.

@@ -82,18 +82,31 @@ pub fn load(
 
 /// Writes the weights of a training checkpoint as an rpin weights file, with the training
 /// budget in its metadata. An rpin weights file is rewritten in the current format instead
-/// (its tensors and metadata unchanged).
-pub fn export_weights(checkpoint: &Path, out: &Path) -> Result<String, String> {
+/// (its tensors and metadata unchanged). With `f16` every tensor is rounded to float16
+/// ([`crate::model::weights::to_f16`]). Nothing is written unless the whole file could be made.
+pub fn export_weights(checkpoint: &Path, out: &Path, f16: bool) -> Result<String, String> {
+    let (bytes, what) = weights_of(checkpoint)?;
+    let (bytes, what) = if f16 {
+        let half = crate::model::weights::to_f16(&bytes).map_err(|e| err(checkpoint, e))?;
+        (half, what + ", as float16")
+    } else {
+        (bytes, what)
+    };
+    write_atomic(out, &bytes)?;
+    Ok(format!("wrote {} ({what})", out.display()))
+}
+
+/// The weights file for [`export_weights`] and what it holds, in words.
+fn weights_of(checkpoint: &Path) -> Result<(Vec<u8>, String), String> {
     let bytes = read(checkpoint)?;
     if let Some(rewritten) =
         crate::model::weights::rewrite(&bytes).map_err(|e| err(checkpoint, e))?
     {
-        write_atomic(out, &rewritten)?;
-        return Ok(format!(
-            "wrote {} (the weights of {}, with their checksum)",
-            out.display(),
+        let what = format!(
+            "the weights of {}, with their checksum",
             checkpoint.display()
-        ));
+        );
+        return Ok((rewritten, what));
     }
     let (_, meta) = read_safetensors(&bytes).map_err(|e| err(checkpoint, e))?;
     let settings: RunSettings = serde_json::from_str(
@@ -109,23 +122,18 @@ pub fn export_weights(checkpoint: &Path, out: &Path) -> Result<String, String> {
     let mut model = Rpin::new(&settings.model, 0, &inner)?;
     let mut adam = Adam::new(0.0);
     let c = load(checkpoint, &mut model, &mut adam, &inner)?;
+    let samples = c.step * settings.batch as u64;
     let mut m = BTreeMap::new();
     m.insert("steps".into(), c.step.to_string());
-    m.insert(
-        "samples".into(),
-        (c.step * settings.batch as u64).to_string(),
-    );
+    m.insert("samples".into(), samples.to_string());
     m.insert("batch".into(), settings.batch.to_string());
     m.insert("train_secs".into(), format!("{:.0}", c.elapsed_secs));
     let bytes = crate::model::weights::save_bytes(&mut model, m)?;
-    write_atomic(out, &bytes)?;
-    Ok(format!(
-        "wrote {} ({} steps, {} samples, {:.0} s of training)",
-        out.display(),
-        c.step,
-        c.step * settings.batch as u64,
-        c.elapsed_secs
-    ))
+    let what = format!(
+        "{} steps, {samples} samples, {:.0} s of training",
+        c.step, c.elapsed_secs
+    );
+    Ok((bytes, what))
 }
 
 /// Checks a run's inputs before any data is made or any file is written, so bad input is an
