@@ -3,17 +3,12 @@
 //! one line on stderr that says what is wrong, and no file in the work folder created, changed
 //! or removed.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-const REPO: &str = env!("CARGO_MANIFEST_DIR");
-
-#[derive(Clone, Copy, Debug)]
-enum Bin {
-    Rpin,
-    Train,
-}
+use common::{train_args, Bin, Scratch, REPO};
 
 /// Every path under `dir` with a hash of its contents (a symlink: its target).
 fn snapshot(dir: &Path) -> BTreeMap<PathBuf, String> {
@@ -45,87 +40,46 @@ fn flip(bytes: &mut [u8], at: usize, n: usize) {
 
 /// Where the data of tensor `name` lies in a safetensors file.
 fn tensor_range(bytes: &[u8], name: &str) -> std::ops::Range<usize> {
-    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let (header, start) = common::safetensors_header(bytes);
     let o = &header[name]["data_offsets"];
     let (a, b) = (
         o[0].as_u64().unwrap() as usize,
         o[1].as_u64().unwrap() as usize,
     );
-    8 + n + a..8 + n + b
+    start + a..start + b
 }
 
-fn data_start(bytes: &[u8]) -> usize {
-    8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize
-}
-
-fn run(bin: Bin, args: &[String]) -> std::process::Output {
-    let exe = match bin {
-        Bin::Rpin => env!("CARGO_BIN_EXE_rpin"),
-        Bin::Train => env!("CARGO_BIN_EXE_train"),
-    };
-    Command::new(exe)
-        .args(args)
-        .current_dir(REPO)
-        .output()
-        .unwrap()
-}
-
-/// A tiny SimB run's flags; `extra` replaces or adds flags (a flag given alone is a switch).
-fn train_args(extra: &[&str]) -> Vec<String> {
-    let mut base: Vec<(String, Option<String>)> = [
-        ("--config", "simb-small"),
-        ("--steps", "1"),
-        ("--batch", "2"),
-        ("--train-videos", "2"),
-        ("--val-videos", "1"),
-        ("--eval-every", "0"),
-        ("--threads", "1"),
-    ]
-    .iter()
-    .map(|(k, v)| (k.to_string(), Some(v.to_string())))
-    .collect();
-    base.push(("--no-progress".into(), None));
-    let mut i = 0;
-    while i < extra.len() {
-        let k = extra[i].to_string();
-        let v = extra
-            .get(i + 1)
-            .filter(|v| !v.starts_with("--"))
-            .map(|v| v.to_string());
-        i += 1 + v.is_some() as usize;
-        if let Some(slot) = base.iter_mut().find(|(key, _)| *key == k) {
-            slot.1 = v;
-        } else {
-            base.push((k, v));
-        }
-    }
-    base.into_iter()
-        .flat_map(|(k, v)| std::iter::once(k).chain(v))
-        .collect()
+/// Whole, checksummed weights with one value (1e6) that float16 cannot hold.
+fn beyond_f16(weights: &[u8]) -> Vec<u8> {
+    use rpin::model::weights::{read_safetensors, write_safetensors};
+    let (tensors, meta) = read_safetensors(weights).unwrap();
+    let mut named: Vec<_> = tensors.into_iter().collect();
+    named.sort_by(|a, b| a.0.cmp(&b.0));
+    named[0].1.data[0] = 1e6;
+    write_safetensors(&named, meta).unwrap()
 }
 
 struct Fixture {
-    dir: PathBuf,
+    dir: Scratch,
 }
 
 impl Fixture {
     /// Inputs for the probes in a fresh folder `name`; with `runs`, a finished training run
     /// and two copies of it (one with a corrupt checkpoint, one with a foreign one).
     fn new(name: &str, runs: bool) -> Self {
-        let dir = std::env::temp_dir().join(format!("rpin-cli-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = Scratch::new(&format!("cli-{name}"));
         let p = |n: &str| dir.join(n);
         std::fs::write(p("keep.json"), "keep me\n").unwrap();
         std::fs::write(p("afile"), "a regular file\n").unwrap();
         let simb = std::fs::read(Path::new(REPO).join("weights/simb.safetensors")).unwrap();
         std::fs::write(p("simb.safetensors"), &simb).unwrap();
         let mut bad = simb.clone();
-        let at = data_start(&bad) + (bad.len() - data_start(&bad)) / 2;
-        flip(&mut bad, at, 64);
+        let start = common::safetensors_header(&bad).1;
+        let middle = start + (bad.len() - start) / 2;
+        flip(&mut bad, middle, 64);
         std::fs::write(p("corrupt.safetensors"), &bad).unwrap();
         std::fs::write(p("truncated.safetensors"), &simb[..simb.len() / 2]).unwrap();
+        std::fs::write(p("huge.safetensors"), beyond_f16(&simb)).unwrap();
         std::fs::copy(
             Path::new(REPO).join("weights/phyre.safetensors"),
             p("phyre.safetensors"),
@@ -138,11 +92,8 @@ impl Fixture {
         if !runs {
             return Fixture { dir };
         }
-        let o = run(
-            Bin::Train,
-            &train_args(&["--out", p("run").to_str().unwrap()]),
-        );
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let (ok, err) = common::train(&["--out", &dir.arg("run")]);
+        assert!(ok, "{err}");
         for copy in ["corrupt_run", "foreign_run"] {
             std::fs::create_dir(p(copy)).unwrap();
             for f in ["checkpoint.safetensors", "log.jsonl", "model.safetensors"] {
@@ -151,10 +102,7 @@ impl Fixture {
         }
         let ckpt_path = p("corrupt_run/checkpoint.safetensors");
         let mut ckpt = std::fs::read(&ckpt_path).unwrap();
-        let header: serde_json::Value = {
-            let n = u64::from_le_bytes(ckpt[..8].try_into().unwrap()) as usize;
-            serde_json::from_slice(&ckpt[8..8 + n]).unwrap()
-        };
+        let header = common::safetensors_header(&ckpt).0;
         let moment = header
             .as_object()
             .unwrap()
@@ -171,118 +119,124 @@ impl Fixture {
     }
 
     fn path(&self, name: &str) -> String {
-        self.dir.join(name).to_str().unwrap().to_string()
+        self.dir.arg(name)
     }
 }
 
-impl Drop for Fixture {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
-    }
-}
+/// Every probe, one a line: the binary and its arguments, then `=>` and what its one line of
+/// stderr must say. `{d}` is the fixture folder, `{repo}` the repository; `train` probes add
+/// their flags to a tiny run ([`train_args`]). Each must exit 2 and change no file.
+const PROBES: &str = r#"
+rpin sim simb --videos 0 --out {d}/keep.json => --videos
+rpin sim simb --videos 999999999999 --out {d}/keep.json => --videos
+rpin sim simb --videos 1 --frames 0 --out {d}/keep.json => --frames
+rpin sim simb --videos 1 --out {d}/norun => norun
+rpin sim simb --videos 1 --out {d}/no/such/dir/x.json => x.json
+rpin render simb --out /dev/full => /dev/full
+rpin render simb --scale 100000 --out {d}/keep.json => --scale
+rpin render phyre --task 00000:000 --out {d}/full.png => full.png
+rpin render phyre --task 00000:000 --out /dev/full => /dev/full
+rpin render phyre --task 00000:000 --action NaN,0.5,0.5 --out {d}/keep.json => finite
+rpin eval --weights {d}/corrupt.safetensors --videos 2 => checksum
+rpin eval --weights {d}/truncated.safetensors --videos 2 => truncated.safetensors
+rpin eval --weights {d}/simb.safetensors --per-video 18446744073709551615 => --per-video
+rpin eval --weights {d}/simb.safetensors --horizon 100000 => --horizon
+rpin eval --weights {d}/simb.safetensors --horizon 60 --videos 2 => no SimB-3 test window
+rpin eval --weights {d}/simb.safetensors --videos 0 => --videos
+rpin eval --weights {d}/simb.safetensors --batch 0 => --batch
+rpin eval --config phyre --setup ball_somewhere --weights {d}/phyre.safetensors => ball_somewhere
+rpin eval --config simbxyz --weights {d}/simb.safetensors => simbxyz
+rpin plan --config phyre --weights {d}/phyre.safetensors --candidates 18446744073709551615 => --candidates
+rpin plan --config phyre --weights {d}/phyre.safetensors --candidates 99999999 => --candidates
+rpin plan --config phyre --weights {d}/phyre.safetensors --candidates 5 --attempts 18446744073709551615 => --attempts
+rpin plan --config phyrexyz --weights {d}/phyre.safetensors => phyrexyz
+rpin plan --config simb --weights {d}/simb.safetensors --batch 0 => --batch
+rpin plan --config simb --weights {d}/simb.safetensors --tasks 0 => --tasks
+rpin plan --config simb --weights {d}/corrupt.safetensors => checksum
+rpin plan --config phyre --weights {d}/simb.safetensors --tasks 1 => not a PHYRE one
+rpin plan --config phyre --weights {d}/phyre.safetensors --tasks 1 --results {d}/keep.json => keep.json
+rpin plan --config phyre --weights {d}/phyre.safetensors --tasks 1 --resume => --results
+rpin bench train --batch 1000000000 => --batch
+rpin bench train --batch 0 => --batch
+rpin bench train --config nope => nope
+rpin bench model --reps 0 => --reps
+rpin bench sim --secs NaN => --secs
+rpin parity {repo}/tests/fixtures/simb_seed0 --tolerance NaN => --tolerance
+rpin parity {repo}/tests/fixtures/simb_seed0 --tolerance 0 => --tolerance
+rpin phyre-agree --labels {d}/empty_labels.json => no labelled actions
+rpin phyre-agree --labels {d}/no_labels.json => no labelled actions
+rpin phyre-agree --labels {d}/keep.json => keep.json
+rpin phyre-agree --labels {repo}/tests/fixtures/phyre_labels_200.json --templates all => --templates
+rpin model info --config nope => nope
+rpin model export --checkpoint {d}/corrupt_run/checkpoint.safetensors --out {d}/keep.json => checksum
+rpin model export --checkpoint {d}/truncated.safetensors --out {d}/keep.json => truncated.safetensors
+rpin model export --f16 --checkpoint {d}/absent.safetensors --out {d}/keep.json => absent.safetensors
+rpin model export --f16 --checkpoint {d}/corrupt.safetensors --out {d}/keep.json => checksum
+rpin model export --f16 --checkpoint {d}/huge.safetensors --out {d}/keep.json => beyond float16's range
+rpin model export --f16 --checkpoint {d}/simb.safetensors --out {d}/norun => norun
+rpin model export --f16 --checkpoint {d}/simb.safetensors --out {d}/no/such/dir/x.safetensors => x.safetensors
+train --lr=-1 --out {d}/new => --lr
+train --lr NaN --out {d}/new => --lr
+train --lr inf --out {d}/new => --lr
+train --weight-decay NaN --out {d}/new => --weight-decay
+train --weight-decay -1 --out {d}/new => --weight-decay
+train --train-videos 0 --out {d}/new => must be positive
+train --val-videos 0 --eval-every 1 --out {d}/new => must be positive
+train --batch 100000000 --out {d}/new => --batch
+train --steps 0 --out {d}/new => --steps
+train --checkpoint-secs NaN --out {d}/new => --checkpoint-secs
+train --checkpoint-secs -1 --out {d}/new => --checkpoint-secs
+train --threads 0 --out {d}/new => --threads
+train --pred-size-train 0 --out {d}/new => --pred-size-train
+train --pred-size-train 100 --out {d}/new => do not fit
+train --minutes 0 --out {d}/new => --minutes
+train --discount-tau 2 --out {d}/new => --discount-tau
+train --setup ball_somewhere --out {d}/new => ball_somewhere
+train --config nope --out {d}/new => nope
+train --device gpu --out {d}/new => unknown device
+train --out {d}/afile => not a folder
+train --out {d}/run => holds a run
+train --out {d}/run --resume --steps 2 => other settings
+train --out {d}/corrupt_run --resume => checksum
+train --out {d}/foreign_run --resume => not an rpin training checkpoint
+train --out {d}/norun --resume => holds no checkpoint
+train --out {d}/new --init {d}/truncated.safetensors => truncated.safetensors
+train --out {d}/new --init {d}/corrupt.safetensors => checksum
+train --out {d}/new --init {d}/keep.json => keep.json
+"#;
 
 #[test]
 fn every_bad_input_is_one_line_exit_2_and_changes_no_file() {
     let fx = Fixture::new("probes", true);
-    let d = |n: &str| fx.path(n);
-    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let simb = d("simb.safetensors");
-    let phyre = d("phyre.safetensors");
-    let labels = format!("{REPO}/tests/fixtures/phyre_labels_200.json");
-    let parity = format!("{REPO}/tests/fixtures/simb_seed0");
-    use Bin::{Rpin, Train};
-    #[rustfmt::skip]
-    let probes: Vec<(Bin, Vec<String>, i32, String)> = vec![
-        (Rpin, s(&["sim", "simb", "--videos", "0", "--out", &d("keep.json")]), 2, "--videos".into()),
-        (Rpin, s(&["sim", "simb", "--videos", "999999999999", "--out", &d("keep.json")]), 2, "--videos".into()),
-        (Rpin, s(&["sim", "simb", "--videos", "1", "--frames", "0", "--out", &d("keep.json")]), 2, "--frames".into()),
-        (Rpin, s(&["sim", "simb", "--videos", "1", "--out", &d("norun")]), 2, "norun".into()),
-        (Rpin, s(&["sim", "simb", "--videos", "1", "--out", &d("no/such/dir/x.json")]), 2, "x.json".into()),
-        (Rpin, s(&["render", "simb", "--out", "/dev/full"]), 2, "/dev/full".into()),
-        (Rpin, s(&["render", "simb", "--scale", "100000", "--out", &d("keep.json")]), 2, "--scale".into()),
-        (Rpin, s(&["render", "phyre", "--task", "00000:000", "--out", &d("full.png")]), 2, "full.png".into()),
-        (Rpin, s(&["render", "phyre", "--task", "00000:000", "--out", "/dev/full"]), 2, "/dev/full".into()),
-        (Rpin, s(&["render", "phyre", "--task", "00000:000", "--action", "NaN,0.5,0.5", "--out", &d("keep.json")]), 2, "finite".into()),
-        (Rpin, s(&["eval", "--weights", &d("corrupt.safetensors"), "--videos", "2"]), 2, "checksum".into()),
-        (Rpin, s(&["eval", "--weights", &d("truncated.safetensors"), "--videos", "2"]), 2, "truncated.safetensors".into()),
-        (Rpin, s(&["eval", "--weights", &simb, "--per-video", "18446744073709551615"]), 2, "--per-video".into()),
-        (Rpin, s(&["eval", "--weights", &simb, "--horizon", "100000"]), 2, "--horizon".into()),
-        (Rpin, s(&["eval", "--weights", &simb, "--horizon", "60", "--videos", "2"]), 2, "no SimB-3 test window".into()),
-        (Rpin, s(&["eval", "--weights", &simb, "--videos", "0"]), 2, "--videos".into()),
-        (Rpin, s(&["eval", "--weights", &simb, "--batch", "0"]), 2, "--batch".into()),
-        (Rpin, s(&["eval", "--config", "phyre", "--setup", "ball_somewhere", "--weights", &phyre]), 2, "ball_somewhere".into()),
-        (Rpin, s(&["eval", "--config", "simbxyz", "--weights", &simb]), 2, "simbxyz".into()),
-        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--candidates", "18446744073709551615"]), 2, "--candidates".into()),
-        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--candidates", "99999999"]), 2, "--candidates".into()),
-        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--candidates", "5", "--attempts", "18446744073709551615"]), 2, "--attempts".into()),
-        (Rpin, s(&["plan", "--config", "phyrexyz", "--weights", &phyre]), 2, "phyrexyz".into()),
-        (Rpin, s(&["plan", "--config", "simb", "--weights", &simb, "--batch", "0"]), 2, "--batch".into()),
-        (Rpin, s(&["plan", "--config", "simb", "--weights", &simb, "--tasks", "0"]), 2, "--tasks".into()),
-        (Rpin, s(&["plan", "--config", "simb", "--weights", &d("corrupt.safetensors")]), 2, "checksum".into()),
-        (Rpin, s(&["plan", "--config", "phyre", "--weights", &simb, "--tasks", "1"]), 2, "not a PHYRE one".into()),
-        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--tasks", "1", "--results", &d("keep.json")]), 2, "keep.json".into()),
-        (Rpin, s(&["plan", "--config", "phyre", "--weights", &phyre, "--tasks", "1", "--resume"]), 2, "--results".into()),
-        (Rpin, s(&["bench", "train", "--batch", "1000000000"]), 2, "--batch".into()),
-        (Rpin, s(&["bench", "train", "--batch", "0"]), 2, "--batch".into()),
-        (Rpin, s(&["bench", "train", "--config", "nope"]), 2, "nope".into()),
-        (Rpin, s(&["bench", "model", "--reps", "0"]), 2, "--reps".into()),
-        (Rpin, s(&["bench", "sim", "--secs", "NaN"]), 2, "--secs".into()),
-        (Rpin, s(&["parity", &parity, "--tolerance", "NaN"]), 2, "--tolerance".into()),
-        (Rpin, s(&["parity", &parity, "--tolerance", "0"]), 2, "--tolerance".into()),
-        (Rpin, s(&["phyre-agree", "--labels", &d("empty_labels.json")]), 2, "no labelled actions".into()),
-        (Rpin, s(&["phyre-agree", "--labels", &d("no_labels.json")]), 2, "no labelled actions".into()),
-        (Rpin, s(&["phyre-agree", "--labels", &d("keep.json")]), 2, "keep.json".into()),
-        (Rpin, s(&["phyre-agree", "--labels", &labels, "--templates", "all"]), 2, "--templates".into()),
-        (Rpin, s(&["model", "info", "--config", "nope"]), 2, "nope".into()),
-        (Rpin, s(&["model", "export", "--checkpoint", &d("corrupt_run/checkpoint.safetensors"), "--out", &d("keep.json")]), 2, "checksum".into()),
-        (Rpin, s(&["model", "export", "--checkpoint", &d("truncated.safetensors"), "--out", &d("keep.json")]), 2, "truncated.safetensors".into()),
-        (Train, train_args(&["--lr=-1", "--out", &d("new")]), 2, "--lr".into()),
-        (Train, train_args(&["--lr", "NaN", "--out", &d("new")]), 2, "--lr".into()),
-        (Train, train_args(&["--lr", "inf", "--out", &d("new")]), 2, "--lr".into()),
-        (Train, train_args(&["--weight-decay", "NaN", "--out", &d("new")]), 2, "--weight-decay".into()),
-        (Train, train_args(&["--weight-decay", "-1", "--out", &d("new")]), 2, "--weight-decay".into()),
-        (Train, train_args(&["--train-videos", "0", "--out", &d("new")]), 2, "must be positive".into()),
-        (Train, train_args(&["--val-videos", "0", "--eval-every", "1", "--out", &d("new")]), 2, "must be positive".into()),
-        (Train, train_args(&["--batch", "100000000", "--out", &d("new")]), 2, "--batch".into()),
-        (Train, train_args(&["--steps", "0", "--out", &d("new")]), 2, "--steps".into()),
-        (Train, train_args(&["--checkpoint-secs", "NaN", "--out", &d("new")]), 2, "--checkpoint-secs".into()),
-        (Train, train_args(&["--checkpoint-secs", "-1", "--out", &d("new")]), 2, "--checkpoint-secs".into()),
-        (Train, train_args(&["--threads", "0", "--out", &d("new")]), 2, "--threads".into()),
-        (Train, train_args(&["--pred-size-train", "0", "--out", &d("new")]), 2, "--pred-size-train".into()),
-        (Train, train_args(&["--pred-size-train", "100", "--out", &d("new")]), 2, "do not fit".into()),
-        (Train, train_args(&["--minutes", "0", "--out", &d("new")]), 2, "--minutes".into()),
-        (Train, train_args(&["--discount-tau", "2", "--out", &d("new")]), 2, "--discount-tau".into()),
-        (Train, train_args(&["--setup", "ball_somewhere", "--out", &d("new")]), 2, "ball_somewhere".into()),
-        (Train, train_args(&["--config", "nope", "--out", &d("new")]), 2, "nope".into()),
-        (Train, train_args(&["--device", "gpu", "--out", &d("new")]), 2, "unknown device".into()),
-        (Train, train_args(&["--out", &d("afile")]), 2, "not a folder".into()),
-        (Train, train_args(&["--out", &d("run")]), 2, "holds a run".into()),
-        (Train, train_args(&["--out", &d("run"), "--resume", "--steps", "2"]), 2, "other settings".into()),
-        (Train, train_args(&["--out", &d("corrupt_run"), "--resume"]), 2, "checksum".into()),
-        (Train, train_args(&["--out", &d("foreign_run"), "--resume"]), 2, "not an rpin training checkpoint".into()),
-        (Train, train_args(&["--out", &d("norun"), "--resume"]), 2, "holds no checkpoint".into()),
-        (Train, train_args(&["--out", &d("new"), "--init", &d("truncated.safetensors")]), 2, "truncated.safetensors".into()),
-        (Train, train_args(&["--out", &d("new"), "--init", &d("corrupt.safetensors")]), 2, "checksum".into()),
-        (Train, train_args(&["--out", &d("new"), "--init", &d("keep.json")]), 2, "keep.json".into()),
-    ];
+    let dir = fx.dir.path().to_str().unwrap();
     let mut failures = Vec::new();
-    for (bin, args, code, msg) in &probes {
-        let before = snapshot(&fx.dir);
-        let o = run(*bin, args);
-        let err = String::from_utf8_lossy(&o.stderr);
-        let after = snapshot(&fx.dir);
+    for probe in PROBES.lines().filter(|l| !l.trim().is_empty()) {
+        let (command, msg) = probe
+            .split_once(" => ")
+            .expect("a probe is COMMAND => MESSAGE");
+        let command = command.replace("{d}", dir).replace("{repo}", REPO);
+        let mut words = command.split_whitespace();
+        let (bin, args): (Bin, Vec<String>) = match words.next() {
+            Some("rpin") => (Bin::Rpin, words.map(String::from).collect()),
+            Some("train") => (Bin::Train, train_args(&words.collect::<Vec<_>>())),
+            other => panic!("unknown binary {other:?} in {probe}"),
+        };
+        let before = snapshot(fx.dir.path());
+        let o = bin.run(&args);
+        let err = common::stderr(&o);
+        let after = snapshot(fx.dir.path());
         let what = format!("{bin:?} {}", args.join(" "));
-        if o.status.code() != Some(*code) {
+        if o.status.code() != Some(2) {
             failures.push(format!(
-                "{what}: exit {:?}, expected {code}: {err}",
+                "{what}: exit {:?}, expected 2: {err}",
                 o.status.code()
             ));
-        } else if err.trim_end().lines().count() != 1 || !err.contains(msg.as_str()) {
+        } else if err.trim_end().lines().count() != 1 || !err.contains(msg) {
             failures.push(format!(
                 "{what}: expected one line with '{msg}', got: {err}"
             ));
         } else if before != after {
-            failures.push(format!("{what}: changed files in {}", fx.dir.display()));
+            failures.push(format!("{what}: changed files in {dir}"));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
@@ -293,27 +247,19 @@ fn every_bad_input_is_one_line_exit_2_and_changes_no_file() {
 fn outputs_are_written_whole_and_special_files_work() {
     let fx = Fixture::new("outputs", false);
     let out = fx.path("keep.json");
-    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
-    let o = run(
-        Bin::Rpin,
-        &s(&["sim", "simb", "--videos", "2", "--out", &out]),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Bin::Rpin.run(&["sim", "simb", "--videos", "2", "--out", &out]);
+    assert!(o.status.success(), "{}", common::stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(v["videos"].as_array().unwrap().len(), 2);
     // No temporary file is left beside it.
-    let names: Vec<String> = std::fs::read_dir(&fx.dir)
+    let names: Vec<String> = std::fs::read_dir(fx.dir.path())
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert!(!names.iter().any(|n| n.contains(".tmp")), "{names:?}");
     for target in ["/dev/null".to_string(), fx.path("frame.png")] {
-        let o = run(Bin::Rpin, &s(&["render", "simb", "--out", &target]));
-        assert!(
-            o.status.success(),
-            "{target}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        let o = Bin::Rpin.run(&["render", "simb", "--out", &target]);
+        assert!(o.status.success(), "{target}: {}", common::stderr(&o));
     }
     let png = image::open(fx.path("frame.png")).unwrap();
     assert!(png.width() > 0);
@@ -324,24 +270,17 @@ fn outputs_are_written_whole_and_special_files_work() {
 fn pth_and_safetensors_give_identical_outputs() {
     let fixture = format!("{REPO}/tests/fixtures/simb_seed0");
     let eval = |w: &str| {
-        let o = run(
-            Bin::Rpin,
-            &[
-                "eval",
-                "--weights",
-                &format!("{fixture}/{w}"),
-                "--videos",
-                "3",
-                "--horizon",
-                "10",
-            ]
-            .map(String::from),
-        );
-        assert!(
-            o.status.success(),
-            "{w}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        let weights = format!("{fixture}/{w}");
+        let o = Bin::Rpin.run(&[
+            "eval",
+            "--weights",
+            &weights,
+            "--videos",
+            "3",
+            "--horizon",
+            "10",
+        ]);
+        assert!(o.status.success(), "{w}: {}", common::stderr(&o));
         String::from_utf8(o.stdout).unwrap()
     };
     let (a, b) = (eval("checkpoint.pth"), eval("weights.safetensors"));
@@ -387,19 +326,15 @@ fn weights_without_their_checksum_are_refused_and_can_be_rewritten() {
     let old_path = fx.path("old.safetensors");
     std::fs::write(&old_path, &old).unwrap();
     assert!(read_safetensors(&old).is_err());
-    let o = run(
-        Bin::Rpin,
-        &[
-            "model",
-            "export",
-            "--checkpoint",
-            &old_path,
-            "--out",
-            &fx.path("new.safetensors"),
-        ]
-        .map(String::from),
-    );
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Bin::Rpin.run(&[
+        "model",
+        "export",
+        "--checkpoint",
+        &old_path,
+        "--out",
+        &fx.path("new.safetensors"),
+    ]);
+    assert!(o.status.success(), "{}", common::stderr(&o));
     let (back, back_meta) =
         read_safetensors(&std::fs::read(fx.path("new.safetensors")).unwrap()).unwrap();
     assert_eq!(back.len(), tensors.len());
@@ -417,4 +352,77 @@ fn weights_without_their_checksum_are_refused_and_can_be_rewritten() {
     let mut without = back_meta.clone();
     without.remove(CHECKSUM_KEY);
     assert_eq!(without, meta);
+}
+
+/// `rpin model export --f16`, the page's half-size SimB weights: every tensor the float32 value
+/// rounded to nearest even, the metadata kept, a checksum of the new bytes, and the model it
+/// loads holds exactly those values.
+#[test]
+fn f16_export_rounds_every_tensor_and_loads_as_the_model() {
+    use rpin::model::weights::{export, load_bytes, read_safetensors, CHECKSUM_KEY};
+    let fx = Fixture::new("f16", false);
+    let out = fx.path("simb.f16.safetensors");
+    let src = fx.path("simb.safetensors");
+    let o = Bin::Rpin.run(&[
+        "model",
+        "export",
+        "--checkpoint",
+        &src,
+        "--out",
+        &out,
+        "--f16",
+    ]);
+    assert!(o.status.success(), "{}", common::stderr(&o));
+    let (f32_bytes, f16_bytes) = (std::fs::read(&src).unwrap(), std::fs::read(&out).unwrap());
+    let header = common::safetensors_header(&f16_bytes).0;
+    let dtypes: Vec<&serde_json::Value> = header
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| *k != "__metadata__")
+        .map(|(_, v)| &v["dtype"])
+        .collect();
+    assert!(
+        dtypes.len() > 100 && dtypes.iter().all(|d| *d == "F16"),
+        "{dtypes:?}"
+    );
+    assert!(
+        f16_bytes.len() * 100 < f32_bytes.len() * 51,
+        "{} bytes",
+        f16_bytes.len()
+    );
+    let (orig, orig_meta) = read_safetensors(&f32_bytes).unwrap();
+    let (_, meta) = read_safetensors(&f16_bytes).expect("the checksum matches");
+    assert_ne!(meta[CHECKSUM_KEY], orig_meta[CHECKSUM_KEY]);
+    let strip = |mut m: BTreeMap<String, String>| {
+        m.remove(CHECKSUM_KEY);
+        m
+    };
+    assert_eq!(strip(meta), strip(orig_meta));
+    let mut model = load_bytes(
+        &f16_bytes,
+        Some(&rpin::model::RpinConfig::simb()),
+        &burn::tensor::Device::flex(),
+    )
+    .expect("the float16 file loads as the SimB model");
+    let loaded = export(&mut model);
+    assert_eq!(loaded.len(), orig.len());
+    let (mut values, mut rounded_up) = (0, 0);
+    for (name, t) in &loaded {
+        let want = &orig[name];
+        assert_eq!(t.shape, want.shape, "{name}");
+        for (i, (&got, &x)) in t.data.iter().zip(&want.data).enumerate() {
+            let h = half::f16::from_bits(common::f16_bits(x)).to_f32();
+            assert_eq!(
+                got.to_bits(),
+                h.to_bits(),
+                "{name}[{i}]: {x} gave {got}, expected {h}"
+            );
+            values += 1;
+            rounded_up += (h.abs() > x.abs()) as usize;
+        }
+    }
+    // Rounding, not truncation: a good part of the values moved away from zero.
+    eprintln!("{values} values, {rounded_up} rounded up in magnitude");
+    assert!(rounded_up * 4 > values, "{rounded_up} of {values}");
 }

@@ -3,6 +3,8 @@
 //! never load changed data without an error. (A flip may hit bytes that carry no data, such as
 //! JSON whitespace or a zip timestamp: then what loads must equal the original exactly.)
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -11,7 +13,7 @@ use proptest::prelude::*;
 use rpin::model::weights::{load_bytes, read_file, read_safetensors, TensorMap};
 use rpin::model::{Rpin, RpinConfig};
 
-const REPO: &str = env!("CARGO_MANIFEST_DIR");
+use common::REPO;
 
 fn config(cases: u32) -> ProptestConfig {
     ProptestConfig {
@@ -49,11 +51,9 @@ fn flips() -> impl Strategy<Value = Vec<(usize, u8)>> {
     prop::collection::vec((any::<usize>(), 1u8..=255), 1..8)
 }
 
-/// Flips that all land in the tensor data (after the header) of a safetensors file.
-fn data_flips(bytes: &[u8]) -> impl Strategy<Value = Vec<(usize, u8)>> {
-    let start = 8 + u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    let len = bytes.len() - start;
-    prop::collection::vec((start..start + len, 1u8..=255), 1..64)
+/// More flips, for the tensor data: each position is taken into the data part of the file.
+fn data_flips() -> impl Strategy<Value = Vec<(usize, u8)>> {
+    prop::collection::vec((any::<usize>(), 1u8..=255), 1..64)
 }
 
 fn weights_bytes() -> &'static [u8] {
@@ -68,32 +68,10 @@ fn weights_bytes() -> &'static [u8] {
 fn checkpoint_bytes() -> &'static [u8] {
     static BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
     BYTES.get_or_init(|| {
-        let out = std::env::temp_dir().join(format!("rpin-fuzz-run-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&out);
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_train"))
-            .args([
-                "--config",
-                "simb-small",
-                "--steps",
-                "1",
-                "--batch",
-                "2",
-                "--train-videos",
-                "2",
-                "--val-videos",
-                "1",
-                "--eval-every",
-                "0",
-                "--no-progress",
-                "--out",
-            ])
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let b = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
-        let _ = std::fs::remove_dir_all(&out);
-        b
+        let dir = common::Scratch::new("fuzz-run");
+        let (ok, err) = common::train(&["--out", &dir.arg("run")]);
+        assert!(ok, "{err}");
+        std::fs::read(dir.join("run/checkpoint.safetensors")).unwrap()
     })
 }
 
@@ -122,87 +100,125 @@ impl Drop for TempFile {
     }
 }
 
-/// Reading rpin weights: the result is an error, or exactly the original.
-fn check_weights(bytes: &[u8]) -> Result<(), TestCaseError> {
-    let (orig, orig_meta) = read_safetensors(weights_bytes()).unwrap();
-    if let Ok((t, meta)) = read_safetensors(bytes) {
-        prop_assert!(
-            same(&t, &orig) && meta == orig_meta,
-            "changed weights loaded"
-        );
-    }
-    if let Ok(mut m) = load_bytes(bytes, None, &Device::flex()) {
-        let back: TensorMap = rpin::model::weights::export(&mut m).into_iter().collect();
-        prop_assert!(same(&back, &orig), "changed weights built a model");
-    }
-    Ok(())
+/// The two kinds of rpin file, each read as its user reads it.
+#[derive(Clone, Copy, Debug)]
+enum Kind {
+    Weights,
+    Checkpoint,
 }
 
-proptest! {
-    #![proptest_config(config(48))]
+const KINDS: [Kind; 2] = [Kind::Weights, Kind::Checkpoint];
 
-    #[test]
-    fn weights_cut_short_are_refused(cut in 0usize..1 << 30) {
-        let full = weights_bytes();
-        let cut = cut % full.len();
-        prop_assert!(read_safetensors(&full[..cut]).is_err());
-        prop_assert!(load_bytes(&full[..cut], None, &Device::flex()).is_err());
+impl Kind {
+    fn original(self) -> &'static [u8] {
+        match self {
+            Kind::Weights => weights_bytes(),
+            Kind::Checkpoint => checkpoint_bytes(),
+        }
     }
 
-    #[test]
-    fn weights_with_flipped_bytes_are_refused(f in flips()) {
-        check_weights(&damaged(weights_bytes(), &f))?;
-    }
-
-    #[test]
-    fn weights_with_flipped_data_are_refused(f in data_flips(weights_bytes())) {
-        let b = damaged(weights_bytes(), &f);
-        prop_assert!(read_safetensors(&b).is_err());
-        prop_assert!(load_bytes(&b, None, &Device::flex()).is_err());
-    }
-}
-
-/// Loading a checkpoint into a model and Adam: an error, or exactly the original.
-fn check_checkpoint(bytes: &[u8]) -> Result<(), TestCaseError> {
-    let (orig, orig_meta) = read_safetensors(checkpoint_bytes()).unwrap();
-    if let Ok((t, meta)) = read_safetensors(bytes) {
-        prop_assert!(
-            same(&t, &orig) && meta == orig_meta,
-            "changed checkpoint read"
-        );
-    }
-    let f = TempFile::new("ckpt", bytes);
-    let d = Device::flex();
-    let mut model = Rpin::new(&RpinConfig::simb_small(), 0, &d).unwrap();
-    let mut adam = rpin::train::optim::Adam::new(0.0);
-    if rpin::train::checkpoint::load(f.path(), &mut model, &mut adam, &d).is_ok() {
-        prop_assert!(same(&read_safetensors(bytes).unwrap().0, &orig));
-    }
-    Ok(())
-}
-
-proptest! {
-    #![proptest_config(config(24))]
-
-    #[test]
-    fn checkpoints_cut_short_are_refused(cut in 0usize..1 << 30) {
-        let full = checkpoint_bytes();
-        let f = TempFile::new("ckpt-cut", &full[..cut % full.len()]);
+    /// The tensors that loading `bytes` gives: a model built from a weights file's own config
+    /// (its tensors exported again), or a checkpoint loaded into a model and Adam (the file's
+    /// tensors); `None` when it is refused.
+    fn load(self, bytes: &[u8]) -> Option<TensorMap> {
         let d = Device::flex();
-        let mut model = Rpin::new(&RpinConfig::simb_small(), 0, &d).unwrap();
-        let mut adam = rpin::train::optim::Adam::new(0.0);
-        prop_assert!(rpin::train::checkpoint::load(f.path(), &mut model, &mut adam, &d).is_err());
+        match self {
+            Kind::Weights => {
+                let mut m = load_bytes(bytes, None, &d).ok()?;
+                Some(rpin::model::weights::export(&mut m).into_iter().collect())
+            }
+            Kind::Checkpoint => {
+                let f = TempFile::new("ckpt", bytes);
+                let mut model = Rpin::new(&RpinConfig::simb_small(), 0, &d).unwrap();
+                let mut adam = rpin::train::optim::Adam::new(0.0);
+                rpin::train::checkpoint::load(f.path(), &mut model, &mut adam, &d).ok()?;
+                Some(read_safetensors(bytes).unwrap().0)
+            }
+        }
+    }
+
+    /// Every cut is refused by the reader and by the loader.
+    fn cut_is_refused(self, cut: usize) -> Result<(), TestCaseError> {
+        let full = self.original();
+        let b = &full[..cut % full.len()];
+        prop_assert!(
+            read_safetensors(b).is_err(),
+            "{:?} cut at {} read",
+            self,
+            b.len()
+        );
+        prop_assert!(
+            self.load(b).is_none(),
+            "{:?} cut at {} loaded",
+            self,
+            b.len()
+        );
+        Ok(())
+    }
+
+    /// Flipped bytes anywhere: an error, or exactly the original.
+    fn flips_change_nothing_that_loads(self, f: &[(usize, u8)]) -> Result<(), TestCaseError> {
+        let b = damaged(self.original(), f);
+        let (orig, orig_meta) = read_safetensors(self.original()).unwrap();
+        if let Ok((t, meta)) = read_safetensors(&b) {
+            prop_assert!(
+                same(&t, &orig) && meta == orig_meta,
+                "changed {:?} read",
+                self
+            );
+        }
+        if let Some(t) = self.load(&b) {
+            prop_assert!(same(&t, &orig), "changed {:?} loaded", self);
+        }
+        Ok(())
+    }
+
+    /// Flips in the tensor data change it: the checksum refuses them.
+    fn data_flips_are_refused(self, f: &[(usize, u8)]) -> Result<(), TestCaseError> {
+        let full = self.original();
+        let start = common::safetensors_header(full).1;
+        let inside: Vec<(usize, u8)> = f
+            .iter()
+            .map(|&(at, x)| (start + at % (full.len() - start), x))
+            .collect();
+        let b = damaged(full, &inside);
+        prop_assert!(
+            read_safetensors(&b).is_err(),
+            "{:?} with flipped data read",
+            self
+        );
+        prop_assert!(
+            self.load(&b).is_none(),
+            "{:?} with flipped data loaded",
+            self
+        );
+        Ok(())
+    }
+}
+
+// Each case checks both kinds; a checkpoint load writes a file, so cases are few.
+proptest! {
+    #![proptest_config(config(32))]
+
+    #[test]
+    fn files_cut_short_are_refused(cut in 0usize..1 << 30) {
+        for kind in KINDS {
+            kind.cut_is_refused(cut)?;
+        }
     }
 
     #[test]
-    fn checkpoints_with_flipped_bytes_are_refused(f in flips()) {
-        check_checkpoint(&damaged(checkpoint_bytes(), &f))?;
+    fn files_with_flipped_bytes_load_nothing_changed(f in flips()) {
+        for kind in KINDS {
+            kind.flips_change_nothing_that_loads(&f)?;
+        }
     }
 
     #[test]
-    fn checkpoints_with_flipped_data_are_refused(f in data_flips(checkpoint_bytes())) {
-        let b = damaged(checkpoint_bytes(), &f);
-        prop_assert!(read_safetensors(&b).is_err());
+    fn files_with_flipped_data_are_refused(f in data_flips()) {
+        for kind in KINDS {
+            kind.data_flips_are_refused(&f)?;
+        }
     }
 }
 

@@ -2,6 +2,8 @@
 //! The model against the official code: parity fixtures, parameter counts, and every kind of bad
 //! weights file.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -13,24 +15,22 @@ use rpin::model::weights::{
 use rpin::model::{Rpin, RpinConfig};
 
 fn fixture() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/simb_seed0")
+    Path::new(common::REPO).join("tests/fixtures/simb_seed0")
 }
 
+/// A fixture folder of the shared parity set (outside the repository: the PHYRE ones are too
+/// large to commit); missing, it fails under `CI=true` and is skipped otherwise.
 fn shared(name: &str) -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/parity")
-        .join(name);
-    if p.join("config.json").exists() {
-        Some(p)
-    } else if std::env::var("CI").is_ok_and(|v| v == "true") {
-        panic!("{} is missing: CI must run every fixture", p.display());
-    } else {
-        eprintln!(
-            "NOTE: {} is not present; skipping that fixture",
-            p.display()
-        );
-        None
-    }
+    common::fixture(Path::new(common::REPO).join("../shared/parity").join(name))
+}
+
+#[test]
+fn a_missing_fixture_fails_under_ci_and_is_skipped_otherwise() {
+    let absent = Path::new(common::REPO).join("tests/fixtures/no-such-fixture");
+    assert_eq!(common::fixture_in(&absent, false), None);
+    let ci = std::panic::catch_unwind(|| common::fixture_in(&absent, true));
+    assert!(ci.is_err(), "CI=true must fail on a missing fixture");
+    assert_eq!(common::fixture_in(&fixture(), true), Some(fixture()));
 }
 
 fn parity(dir: &Path) {
@@ -204,6 +204,50 @@ fn half_precision_files_read_as_float32() {
             .fold(0f32, f32::max);
         assert!(worst < tolerance, "{dtype:?}: relative error {worst}");
     }
+}
+
+/// `to_f16` on values chosen for the rounding rules: ties go to the even neighbour, the largest
+/// float16 and its tie, subnormals, signed zero; and a value float16 cannot hold is an error.
+#[test]
+fn f16_conversion_rounds_ties_to_even_and_refuses_overflow() {
+    use rpin::model::weights::{to_f16, HostTensor};
+    let tie = 2f32.powi(-11); // half a float16 step at 1.0
+    let cases = [
+        (1.0 + tie, 1.0),                       // tie: down to the even 1.0
+        (1.0 + 3.0 * tie, 1.0 + 4.0 * tie),     // tie: up to the even 1 + 2^-9
+        (1.0 + 1.5 * tie, 1.0 + 2.0 * tie),     // above the tie: up
+        (-(1.0 + tie), -1.0),                   // the same, negative
+        (65504.0, 65504.0),                     // the largest float16
+        (65519.0, 65504.0),                     // just below the tie with infinity
+        (2f32.powi(-25), 0.0),                  // tie between 0 and the smallest subnormal
+        (3.0 * 2f32.powi(-26), 2f32.powi(-24)), // above it: the smallest subnormal
+        (-0.0, -0.0),
+        (1e-30, 0.0),
+    ];
+    let values: Vec<f32> = cases.iter().map(|c| c.0).collect();
+    let file = |data: Vec<f32>| {
+        let t = HostTensor {
+            shape: vec![data.len()],
+            data,
+        };
+        write_safetensors(&[("t".to_string(), t)], BTreeMap::new()).unwrap()
+    };
+    let (back, _) = read_safetensors(&to_f16(&file(values.clone())).unwrap()).unwrap();
+    for (&(x, want), &got) in cases.iter().zip(&back["t"].data) {
+        assert_eq!(
+            got.to_bits(),
+            want.to_bits(),
+            "{x:e} gave {got:e}, expected {want:e}"
+        );
+        let reference = half::f16::from_bits(common::f16_bits(x)).to_f32();
+        assert_eq!(
+            got.to_bits(),
+            reference.to_bits(),
+            "{x:e}: the reference rounding disagrees"
+        );
+    }
+    let e = to_f16(&file(vec![1.0, 65520.0])).unwrap_err();
+    assert!(e.to_string().contains("beyond float16's range"), "{e}");
 }
 
 #[test]

@@ -1,19 +1,30 @@
 #![cfg(feature = "native")]
-//! `train` survives SIGINT at any moment: `--resume` continues from the saved step.
+//! The `train` binary: it survives SIGINT or SIGTERM at any moment and `--resume` continues from
+//! the saved step; `--init`, devices, data-parallel replicas and existing runs. Bad flags (empty
+//! sets among them) are probed in `tests/cli.rs`.
+
+mod common;
 
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-fn last_step(log: &Path) -> u64 {
+use common::{train, train_args, Bin, Scratch};
+
+/// (step, loss) of every training record in a run's log (none while it does not exist yet);
+/// a line cut short by a kill is left out.
+fn train_records(log: &Path) -> Vec<(u64, f64)> {
     std::fs::read_to_string(log)
         .unwrap_or_default()
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["kind"] == "train")
-        .filter_map(|v| v["step"].as_u64())
-        .max()
-        .unwrap_or(0)
+        .filter(|r| r["kind"] == "train")
+        .filter_map(|r| Some((r["step"].as_u64()?, r["loss"].as_f64()?)))
+        .collect()
+}
+
+fn last_step(log: &Path) -> u64 {
+    train_records(log).iter().map(|r| r.0).max().unwrap_or(0)
 }
 
 fn checkpoint_step(path: &Path) -> u64 {
@@ -34,17 +45,13 @@ fn sigterm_then_resume_loses_no_finished_step() {
 }
 
 fn interrupt_then_resume(signal: &str) {
-    let out = std::env::temp_dir().join(format!("rpin-train-test{signal}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = Scratch::new(&format!("train-test{signal}"));
+    let out = dir.join("run");
     let args = |resume: bool| {
-        let mut c = Command::new(env!("CARGO_BIN_EXE_train"));
-        c.args([
-            "--config",
-            "simb-small",
+        let mut c = Bin::Train.command();
+        c.args(train_args(&[
             "--steps",
             "8",
-            "--batch",
-            "2",
             "--train-videos",
             "4",
             "--val-videos",
@@ -55,14 +62,9 @@ fn interrupt_then_resume(signal: &str) {
             "0",
             "--log-every",
             "1",
-            "--eval-every",
-            "0",
-            "--no-progress",
-            "--threads",
-            "1",
             "--out",
-        ])
-        .arg(&out)
+            out.to_str().unwrap(),
+        ]))
         .stdout(Stdio::null())
         .stderr(Stdio::null());
         if resume {
@@ -80,7 +82,7 @@ fn interrupt_then_resume(signal: &str) {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let ok = Command::new("kill")
+    let ok = std::process::Command::new("kill")
         .args([signal, &child.id().to_string()])
         .status()
         .unwrap();
@@ -99,13 +101,7 @@ fn interrupt_then_resume(signal: &str) {
     assert!(status.success());
     assert_eq!(checkpoint_step(&out.join("checkpoint.safetensors")), 8);
     // Every step appears once after the resume point: none redone, none skipped.
-    let steps: Vec<u64> = std::fs::read_to_string(&log)
-        .unwrap()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|v| v["kind"] == "train")
-        .filter_map(|v| v["step"].as_u64())
-        .collect();
+    let steps: Vec<u64> = train_records(&log).iter().map(|r| r.0).collect();
     let after: Vec<u64> = steps.iter().copied().filter(|&s| s > saved).collect();
     assert_eq!(
         after,
@@ -113,86 +109,29 @@ fn interrupt_then_resume(signal: &str) {
         "log {steps:?}"
     );
     assert!(out.join("model.safetensors").exists());
-    let _ = std::fs::remove_dir_all(&out);
-}
-
-/// (step, loss) of every training record in a run's log.
-fn train_losses(run: &Path) -> Vec<(u64, f64)> {
-    std::fs::read_to_string(run.join("log.jsonl"))
-        .unwrap()
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|r| r["kind"] == "train")
-        .map(|r| (r["step"].as_u64().unwrap(), r["loss"].as_f64().unwrap()))
-        .collect()
-}
-
-fn run_train(args: &[&str]) -> (bool, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(args)
-        .args(["--no-progress", "--eval-every", "0"])
-        .output()
-        .unwrap();
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
 }
 
 #[test]
 fn init_weights_start_the_run_and_the_wrong_architecture_is_refused() {
-    let dir = std::env::temp_dir().join(format!("rpin-train-init-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let first = dir.join("a");
-    let base = [
-        "--config",
-        "simb-small",
-        "--steps",
-        "1",
-        "--batch",
-        "2",
-        "--train-videos",
-        "2",
-        "--val-videos",
-        "1",
-    ];
-    let out = |d: &Path| d.to_str().unwrap().to_string();
-    let (ok, err) = run_train(&[&base[..], &["--out", &out(&first)]].concat());
+    let dir = Scratch::new("train-init");
+    let (ok, err) = train(&["--out", &dir.arg("a")]);
     assert!(ok, "{err}");
-    let weights = first.join("model.safetensors");
-    let w = out(&weights);
-    let (ok, err) =
-        run_train(&[&base[..], &["--out", &out(&dir.join("b")), "--init", &w]].concat());
+    let w = dir.arg("a/model.safetensors");
+    let (ok, err) = train(&["--out", &dir.arg("b"), "--init", &w]);
     assert!(ok && err.contains("starting from the weights"), "{err}");
     // An official `.pth` checkpoint starts a run of its architecture.
-    let pth = format!(
-        "{}/tests/fixtures/simb_seed0/checkpoint.pth",
-        env!("CARGO_MANIFEST_DIR")
-    );
-    let mut full = base.to_vec();
-    full[1] = "simb";
-    let (ok, err) = run_train(
-        &[
-            &full[..],
-            &["--out", &out(&dir.join("pth")), "--init", &pth],
-        ]
-        .concat(),
-    );
+    let pth = format!("{}/tests/fixtures/simb_seed0/checkpoint.pth", common::REPO);
+    let (ok, err) = train(&["--config", "simb", "--out", &dir.arg("pth"), "--init", &pth]);
     assert!(ok && err.contains("starting from the weights"), "{err}");
     // The same file cannot start a model of another architecture.
-    let mut other = base.to_vec();
-    other[1] = "simb";
-    let (ok, err) =
-        run_train(&[&other[..], &["--out", &out(&dir.join("c")), "--init", &w]].concat());
+    let (ok, err) = train(&["--config", "simb", "--out", &dir.arg("c"), "--init", &w]);
     assert!(!ok && err.contains("holds a 'simb-small' model"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_device_that_is_not_there_is_exit_2_before_any_file() {
-    let dir = std::env::temp_dir().join(format!("rpin-train-dev-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let out = dir.to_str().unwrap();
+    let dir = Scratch::new("train-dev");
+    let out = dir.join("run");
     let mut probes = vec![
         ("gpu", "unknown device"),
         ("wgpu:x", "index must be a number"),
@@ -209,28 +148,18 @@ fn a_device_that_is_not_there_is_exit_2_before_any_file() {
         },
     ));
     for (dev, msg) in probes {
-        let o = Command::new(env!("CARGO_BIN_EXE_train"))
-            .args([
-                "--config",
-                "simb-small",
-                "--steps",
-                "1",
-                "--out",
-                out,
-                "--device",
-                dev,
-            ])
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
+        let o = Bin::Train.run(&train_args(&[
+            "--out",
+            out.to_str().unwrap(),
+            "--device",
+            dev,
+        ]));
+        let err = common::stderr(&o);
         assert_eq!(o.status.code(), Some(2), "--device {dev}: {err}");
         assert!(err.contains(msg), "--device {dev}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "--device {dev}: {err}");
-        assert!(!dir.exists(), "--device {dev} wrote {out}");
-        let o = Command::new(env!("CARGO_BIN_EXE_rpin"))
-            .args(["bench", "train", "--config", "simb-small", "--device", dev])
-            .output()
-            .unwrap();
+        assert!(!out.exists(), "--device {dev} wrote {}", out.display());
+        let o = Bin::Rpin.run(&["bench", "train", "--config", "simb-small", "--device", dev]);
         assert_eq!(o.status.code(), Some(2), "rpin --device {dev}");
     }
 }
@@ -239,39 +168,14 @@ fn a_device_that_is_not_there_is_exit_2_before_any_file() {
 /// an uninterrupted run.
 #[test]
 fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
-    let dir = std::env::temp_dir().join(format!("rpin-train-stop-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let base = [
-        "--config",
-        "simb-small",
-        "--steps",
-        "4",
-        "--batch",
-        "2",
-        "--train-videos",
-        "4",
-        "--val-videos",
-        "1",
-        "--log-every",
-        "1",
-    ];
-    let out = |n: &str| dir.join(n).to_str().unwrap().to_string();
-    let (ok, err) = run_train(&[&base[..], &["--out", &out("full")]].concat());
-    assert!(ok, "{err}");
-    let o = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(base)
-        .args([
-            "--no-progress",
-            "--eval-every",
-            "0",
-            "--out",
-            &out("split"),
-            "--stop-after",
-            "2",
-        ])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let dir = Scratch::new("train-stop");
+    let run = |name: &str, extra: &[&str]| {
+        let base = ["--steps", "4", "--train-videos", "4", "--log-every", "1"];
+        let (ok, err) = train(&[&base[..], &["--out", &dir.arg(name)], extra].concat());
+        assert!(ok, "{name}: {err}");
+    };
+    run("full", &[]);
+    run("split", &["--stop-after", "2"]);
     assert_eq!(
         checkpoint_step(&dir.join("split/checkpoint.safetensors")),
         2
@@ -282,8 +186,7 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
     let mut text = std::fs::read_to_string(&log).unwrap();
     text += "{\"kind\":\"train\",\"step\":3,\"loss\":9.0}\n{\"kind\":\"val\",\"step\":3,\"error_x1000\":1.0}\n{\"kind\":\"train\",\"st";
     std::fs::write(&log, text).unwrap();
-    let (ok, err) = run_train(&[&base[..], &["--out", &out("split"), "--resume"]].concat());
-    assert!(ok, "{err}");
+    run("split", &["--resume"]);
     let records: Vec<serde_json::Value> = std::fs::read_to_string(&log)
         .unwrap()
         .lines()
@@ -291,8 +194,8 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
         .collect();
     assert!(records.iter().all(|r| r["kind"] == "train"), "{records:?}");
     let (a, b) = (
-        train_losses(&dir.join("full")),
-        train_losses(&dir.join("split")),
+        train_records(&dir.join("full/log.jsonl")),
+        train_records(&log),
     );
     assert_eq!(a.len(), 4);
     assert_eq!(
@@ -302,7 +205,6 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
     for ((s, x), (_, y)) in a.iter().zip(&b) {
         assert!((x - y).abs() <= 1e-5 * x.abs(), "step {s}: {x} vs {y}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// Two single-threaded CPU replicas (`--devices cpu:2`) follow one device at the same global
@@ -311,19 +213,14 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
 /// relative here, while the steps move the loss by over 1 %.
 #[test]
 fn two_cpu_replicas_follow_one_device() {
-    let dir = std::env::temp_dir().join(format!("rpin-train-dp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = Scratch::new("train-dp");
     let base = [
-        "--config",
-        "simb-small",
         "--steps",
         "3",
         "--batch",
         "16",
         "--train-videos",
         "4",
-        "--val-videos",
-        "1",
         "--log-every",
         "1",
         "--lr",
@@ -331,18 +228,13 @@ fn two_cpu_replicas_follow_one_device() {
         "--warmup",
         "0",
     ];
-    let out = |n: &str| dir.join(n).to_str().unwrap().to_string();
-    let (ok, err) = run_train(&[&base[..], &["--out", &out("one")]].concat());
-    assert!(ok, "{err}");
-    let (ok, err) = run_train(&[&base[..], &["--out", &out("two"), "--devices", "cpu:2"]].concat());
-    assert!(ok, "{err}");
-    let losses = |run: &str| -> Vec<f64> {
-        train_losses(&dir.join(run))
-            .into_iter()
-            .map(|r| r.1)
-            .collect()
+    let losses = |name: &str, extra: &[&str]| -> Vec<f64> {
+        let (ok, err) = train(&[&base[..], &["--out", &dir.arg(name)], extra].concat());
+        assert!(ok, "{name}: {err}");
+        let log = dir.join(name).join("log.jsonl");
+        train_records(&log).into_iter().map(|r| r.1).collect()
     };
-    let (a, b) = (losses("one"), losses("two"));
+    let (a, b) = (losses("one", &[]), losses("two", &["--devices", "cpu:2"]));
     assert_eq!((a.len(), b.len()), (3, 3));
     // The steps change the loss by far more than the tolerance, so a replica that never
     // received the updated parameters would fail.
@@ -355,51 +247,37 @@ fn two_cpu_replicas_follow_one_device() {
             s + 1
         );
     }
-    let (ok, err) =
-        run_train(&[&base[..], &["--out", &out("bad"), "--devices", "cpu:17"]].concat());
+    let (ok, err) = train(
+        &[
+            &base[..],
+            &["--out", &dir.arg("bad"), "--devices", "cpu:17"],
+        ]
+        .concat(),
+    );
     assert!(!ok && err.contains("cannot be split"), "{err}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A finished run is never overwritten: a second `train` into its folder is refused (exit 2,
 /// nothing changed) unless `--resume`, and `--force` moves it aside instead of deleting it.
 #[test]
 fn an_existing_run_is_refused_or_moved_aside() {
-    let dir = std::env::temp_dir().join(format!("rpin-train-exists-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = Scratch::new("train-exists");
     let out = dir.join("run");
-    let args = [
-        "--config",
-        "simb-small",
-        "--steps",
-        "1",
-        "--batch",
-        "2",
-        "--train-videos",
-        "2",
-        "--val-videos",
-        "1",
-        "--out",
-        out.to_str().unwrap(),
-    ];
-    let (ok, err) = run_train(&args);
+    let args = ["--out", out.to_str().unwrap()];
+    let (ok, err) = train(&args);
     assert!(ok, "{err}");
     let before = std::fs::read(out.join("checkpoint.safetensors")).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_train"))
-        .args(args)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
+    let o = Bin::Train.run(&train_args(&args));
+    let err = common::stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("holds a run"), "{err}");
     assert_eq!(
         std::fs::read(out.join("checkpoint.safetensors")).unwrap(),
         before
     );
-    let (ok, err) = run_train(&[&args[..], &["--force"]].concat());
+    let (ok, err) = train(&[&args[..], &["--force"]].concat());
     assert!(ok && err.contains("moved the old run"), "{err}");
-    let moved: Vec<_> = std::fs::read_dir(&dir)
+    let moved: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()
         .filter_map(|e| e.ok())
         .filter(|e| e.file_name().to_string_lossy().starts_with("run.old-"))
@@ -409,23 +287,4 @@ fn an_existing_run_is_refused_or_moved_aside() {
         std::fs::read(moved[0].path().join("checkpoint.safetensors")).unwrap(),
         before
     );
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
-/// An empty SimB training or validation set is bad input, refused before any file is made.
-#[test]
-fn empty_simb_sets_are_exit_2() {
-    let dir = std::env::temp_dir().join(format!("rpin-train-empty-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    for flag in ["--train-videos", "--val-videos"] {
-        let o = Command::new(env!("CARGO_BIN_EXE_train"))
-            .args(["--config", "simb-small", "--steps", "1", flag, "0", "--out"])
-            .arg(&dir)
-            .output()
-            .unwrap();
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert_eq!(o.status.code(), Some(2), "{flag} 0: {err}");
-        assert!(err.contains("must be positive"), "{flag} 0: {err}");
-        assert!(!dir.exists(), "{flag} 0 wrote {}", dir.display());
-    }
 }
