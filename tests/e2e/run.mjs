@@ -29,7 +29,7 @@ function check(cond, msg) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Server: www/serve.mjs on a free port. Without trained weights, the parity fixture's weights
+// Server: www/serve.mjs on a free port. Without trained SimB weights, the parity fixture's weights
 // (same architecture, untrained) stand in.
 
 async function startServer() {
@@ -41,10 +41,18 @@ async function startServer() {
     copyFileSync(join(repo, "tests", "fixtures", "simb_seed0", "weights.safetensors"), join(dir, "simb.safetensors"));
     log("weights/simb.safetensors is absent: serving the untrained fixture weights instead");
   }
-  // An untrained PHYRE model exercises the PHYRE prediction path (served as weights/phyre-test.safetensors).
-  const pkg = await import(join(repo, "pkg", "rpin.js"));
-  await pkg.default({ module_or_path: readFileSync(join(repo, "pkg", "rpin_bg.wasm")) });
-  if (typeof pkg.untrainedWeights === "function") writeFileSync(join(dir, "phyre-test.safetensors"), pkg.untrainedWeights("phyre-small", 1));
+  // The PHYRE checks use the shipped weights. Only where weights/phyre.safetensors is missing
+  // does an untrained model stand in (served as weights/phyre-test.safetensors), and under
+  // CI=true a missing file fails, as a missing fixture fails the Rust tests there.
+  let phyre = { url: "weights/phyre.safetensors", trained: existsSync(join(repo, "weights", "phyre.safetensors")) };
+  if (!phyre.trained) {
+    if (process.env.CI === "true") fail("weights/phyre.safetensors is missing: under CI=true the browser test needs the shipped PHYRE weights");
+    const pkg = await import(join(repo, "pkg", "rpin.js"));
+    await pkg.default({ module_or_path: readFileSync(join(repo, "pkg", "rpin_bg.wasm")) });
+    writeFileSync(join(dir, "phyre-test.safetensors"), pkg.untrainedWeights("phyre-small", 1));
+    phyre = { url: "weights/phyre-test.safetensors", trained: false };
+    log("weights/phyre.safetensors is absent: an untrained phyre-small model stands in for the PHYRE checks");
+  }
   for (const f of readdirSync(join(repo, "weights")).filter((f) => f.endsWith(".safetensors") && !existsSync(join(dir, f)))) copyFileSync(join(repo, "weights", f), join(dir, f));
   env.RPIN_WEIGHTS_DIR = dir;
   const child = spawn(process.execPath, [join(repo, "www", "serve.mjs"), "0"], { env, stdio: ["ignore", "pipe", "inherit"] });
@@ -61,7 +69,7 @@ async function startServer() {
     });
     child.on("exit", (c) => no(new Error(`server exited with ${c}`)));
   });
-  return { child, url };
+  return { child, url, phyre };
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -101,11 +109,15 @@ function watchConsole(page, name) {
   return errors;
 }
 
+// The task the shipped PHYRE model must solve from the page (see phyreChecks).
+const SOLVE_TASK = "00002:139";
+const SOLVE_WITHIN = 5;
+
 async function phyreChecks(context, name, r) {
   const page = await context.newPage();
   const errors = watchConsole(page, `${name}/phyre`);
   const task = "00002:026";
-  await page.goto(`${server.url}?phyre_weights=weights/phyre-test.safetensors#mode=phyre&task=${task}`);
+  await page.goto(`${server.url}?phyre_weights=${server.phyre.url}#mode=phyre&task=${task}`);
   await waitReady(page);
   await page.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.ready, null, { timeout: 30000 });
   check(await page.evaluate(() => window.rpinState.mode === "phyre" && window.rpinState.phyre.taskId), `PHYRE tab opens task ${task} from the URL`);
@@ -131,7 +143,8 @@ async function phyreChecks(context, name, r) {
   await page.waitForTimeout(2500);
   const ps = await page.evaluate(() => window.rpinState.phyre);
   check(["solved", "not solved"].includes(ps.lastSim.status) && ps.lastSim.boxes.length > 1, `PHYRE: simulated (${ps.lastSim.status}, ${ps.lastSim.steps} steps)`);
-  check(ps.lastPrediction && ps.lastPrediction.boxes.length > 0 && ps.lastPrediction.boxes.every(Number.isFinite), `PHYRE: predicted boxes (untrained model, ${ps.lastPrediction && ps.lastPrediction.ms.toFixed(0)} ms, score ${ps.lastPrediction && ps.lastPrediction.score.toFixed(2)})`);
+  const pred = ps.lastPrediction;
+  check(pred && pred.boxes.length > 0 && pred.boxes.every(Number.isFinite) && pred.score >= 0 && pred.score <= 1, `PHYRE: predicted boxes and a success probability (${server.phyre.trained ? "shipped" : "untrained"} model, ${pred && pred.ms.toFixed(0)} ms, score ${pred && pred.score.toFixed(2)})`);
   r.phyreMs = ps.lastPrediction.ms;
   const verdict = await page.textContent("#phyre-verdict");
   check(/Simulator: .*(Solved|Not solved)/.test(verdict) && /Model: \d+% success/.test(verdict), `PHYRE: verdict shown ("${verdict.trim()}")`);
@@ -154,7 +167,16 @@ async function phyreChecks(context, name, r) {
   const v2 = await p2.textContent("#phyre-verdict");
   check(/cannot go there/.test(v2), `PHYRE: invalid placement explained ("${v2.trim()}")`);
   await p2.close();
-  // Solve with the model: score candidates, heatmap, attempts in rank order.
+  // Solve with the model: score candidates, heatmap, attempts in rank order. The shipped weights
+  // must solve SOLVE_TASK, a fold-0 test task (never trained on), within SOLVE_WITHIN attempts:
+  // `rpin plan --config phyre --weights weights/phyre.safetensors --tasks 20 --candidates 300`
+  // ranks the page's 300 candidates so that the first attempt solves it, where a random order
+  // of them (seed 4000) first solves it at attempt 26. The bound leaves room for a near tie
+  // that wasm's arithmetic orders differently. The untrained stand-in only has to finish.
+  await page.goto(`${server.url}?phyre_weights=${server.phyre.url}#mode=phyre&task=${SOLVE_TASK}`);
+  await page.reload();
+  await waitReady(page);
+  await page.waitForFunction((id) => window.rpinState.phyre && window.rpinState.phyre.ready && window.rpinState.phyre.taskId === id, SOLVE_TASK, { timeout: 30000 });
   check(await page.isEnabled("#phyre-solve"), "PHYRE: 'Solve with the model' is offered with a classifier");
   const beforeSolve = await canvasHash(page, "phyre-canvas");
   await page.click("#phyre-solve");
@@ -164,7 +186,14 @@ async function phyreChecks(context, name, r) {
   await page.waitForFunction(() => window.rpinState.phyre.solve.done || window.rpinState.phyre.solve.cancelled, null, { timeout: 180000 });
   const sv = await page.evaluate(() => window.rpinState.phyre.solve);
   const solveText = await page.textContent("#phyre-solve-status");
-  check(sv.done && sv.candidates > 0 && sv.scored === sv.candidates && sv.attempts >= 1 && sv.attempts <= 100, `PHYRE solve: ${sv.scored} candidates scored in ${(sv.scoreMs / 1000).toFixed(1)} s, ${sv.solved ? `solved at attempt ${sv.attempts}` : `not solved in ${sv.attempts}`} ("${solveText.trim()}")`);
+  check(sv.done && sv.candidates > 0 && sv.scored === sv.candidates && sv.attempts >= 1 && sv.attempts <= 100, `PHYRE solve ${SOLVE_TASK}: ${sv.scored} candidates scored in ${(sv.scoreMs / 1000).toFixed(1)} s, ${sv.solved ? `solved at attempt ${sv.attempts}` : `not solved in ${sv.attempts}`} ("${solveText.trim()}")`);
+  if (server.phyre.trained) {
+    check(sv.candidates === 300 && sv.solved && sv.attempts <= SOLVE_WITHIN, `PHYRE solve: the shipped model solves ${SOLVE_TASK} within ${SOLVE_WITHIN} attempts (attempt ${sv.attempts})`);
+    // The page then plays the solving action; the simulator agrees.
+    await page.waitForFunction(() => window.rpinState.phyre.lastSim, null, { timeout: 60000 });
+    const shown = await page.evaluate(() => window.rpinState.phyre.lastSim.status);
+    check(shown === "solved", `PHYRE solve: the action found plays as solved in the simulator (${shown})`);
+  }
   check(heatHash !== beforeSolve, "PHYRE solve: the success heatmap is drawn");
   // Cancel: a second run stops when asked.
   await page.click("#phyre-solve");
@@ -192,7 +221,7 @@ async function hashChecks(context, name, phyreOn) {
   for (const [hash, pattern] of cases) {
     const p = await context.newPage();
     const errors = watchConsole(p, `${name}/hash`);
-    await p.goto(`${server.url}?phyre_weights=weights/phyre-test.safetensors${hash}`);
+    await p.goto(`${server.url}?phyre_weights=${server.phyre.url}${hash}`);
     const s = await waitReady(p);
     if (/mode=phyre/.test(hash)) await p.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.ready, null, { timeout: 30000 });
     await p.waitForFunction(() => window.rpinState.notice, null, { timeout: 10000 }).catch(() => {});
@@ -383,10 +412,10 @@ async function run(name, flags, { expectBackend, benchN }) {
     // Where WebGPU works, the bench runs on it too, once per model (a software adapter takes
     // seconds per prediction).
     const gpuBench = expectBackend === "webgpu" && r.webgpu && r.webgpu.ok;
-    await pb.goto(`${server.url}bench.html?n=${benchN}${gpuBench ? "&gpu_n=1" : "&backend=cpu"}${phyreOn && benchN >= 50 ? "&phyre_weights=weights/phyre-test.safetensors" : ""}`);
+    await pb.goto(`${server.url}bench.html?n=${benchN}${gpuBench ? "&gpu_n=1" : "&backend=cpu"}${phyreOn && benchN >= 50 ? `&phyre_weights=${server.phyre.url}` : ""}`);
     await pb.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: gpuBench ? 400000 : 120000 });
     const bench = await pb.evaluate(() => window.rpinBench);
-    check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}${bench.phyre_ms ? `, PHYRE (untrained phyre-small) ${bench.phyre_ms.toFixed(1)} ms` : ""}`);
+    check(!bench.error && bench.simb_ms > 0, `bench: SimB median ${bench.simb_ms.toFixed(1)} ms on ${bench.backend}${bench.phyre_ms ? `, PHYRE (${server.phyre.url}) ${bench.phyre_ms.toFixed(1)} ms` : ""}`);
     r.bench = bench;
     for (const [b, v] of Object.entries(bench.backends)) log(`bench ${b}: SimB median ${v.simb_ms.toFixed(1)} ms${v.phyre_ms ? `, PHYRE ${v.phyre_ms.toFixed(1)} ms` : ""}`);
     if (gpuBench) {
