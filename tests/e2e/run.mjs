@@ -114,7 +114,7 @@ const SOLVE_TASK = "00002:139";
 const SOLVE_WITHIN = 5;
 
 async function phyreChecks(context, name, r) {
-  const page = await context.newPage();
+  let page = await context.newPage();
   const errors = watchConsole(page, `${name}/phyre`);
   const task = "00002:026";
   await page.goto(`${server.url}?phyre_weights=${server.phyre.url}#mode=phyre&task=${task}`);
@@ -171,12 +171,18 @@ async function phyreChecks(context, name, r) {
   // must solve SOLVE_TASK, a fold-0 test task (never trained on), within SOLVE_WITHIN attempts:
   // `rpin plan --config phyre --weights weights/phyre.safetensors --tasks 20 --candidates 300`
   // ranks the page's 300 candidates so that the first attempt solves it, where a random order
-  // of them (seed 4000) first solves it at attempt 26. The bound leaves room for a near tie
-  // that wasm's arithmetic orders differently. The untrained stand-in only has to finish.
+  // of them (seed 4000) first solves it at attempt 26 and the untrained stand-in's ranking at
+  // 21 (in this page). The bound leaves room for a near tie that wasm's arithmetic orders
+  // differently. The untrained stand-in only has to finish.
+  // A page of its own: the first one rewrites its link as it runs.
+  await page.close();
+  page = await context.newPage();
+  const solveErrors = watchConsole(page, `${name}/phyre-solve`);
   await page.goto(`${server.url}?phyre_weights=${server.phyre.url}#mode=phyre&task=${SOLVE_TASK}`);
-  await page.reload();
   await waitReady(page);
-  await page.waitForFunction((id) => window.rpinState.phyre && window.rpinState.phyre.ready && window.rpinState.phyre.taskId === id, SOLVE_TASK, { timeout: 30000 });
+  await page.waitForFunction((id) => window.rpinState.phyre && window.rpinState.phyre.ready && window.rpinState.phyre.taskId === id, SOLVE_TASK, { timeout: 30000 }).catch(async (e) => {
+    fail(`PHYRE: task ${SOLVE_TASK} did not open (${e.message}); page at ${page.url()}, task ${await page.evaluate(() => window.rpinState.phyre && window.rpinState.phyre.taskId)}`);
+  });
   check(await page.isEnabled("#phyre-solve"), "PHYRE: 'Solve with the model' is offered with a classifier");
   const beforeSolve = await canvasHash(page, "phyre-canvas");
   await page.click("#phyre-solve");
@@ -201,7 +207,7 @@ async function phyreChecks(context, name, r) {
   await page.click("#phyre-solve-cancel");
   await page.waitForFunction(() => window.rpinState.phyre.solve.cancelled, null, { timeout: 30000 });
   check(/Cancelled/.test(await page.textContent("#phyre-solve-status")) && (await page.isEnabled("#phyre-solve")), "PHYRE solve: cancel stops it and says so");
-  check(errors.length === 0, `PHYRE: no console errors ${errors.join(" | ")}`);
+  check(errors.length === 0 && solveErrors.length === 0, `PHYRE: no console errors ${[...errors, ...solveErrors].join(" | ")}`);
   await page.close();
 }
 
@@ -431,7 +437,10 @@ async function run(name, flags, { expectBackend, benchN }) {
   }
 }
 
-const server = await startServer();
+const server = await startServer().catch((e) => {
+  console.error(`FAILED: ${e.message}`);
+  process.exit(1);
+});
 let code = 0;
 try {
   await run("webgpu", ["--enable-unsafe-webgpu"], { expectBackend: "webgpu", benchN: 10 });
