@@ -40,8 +40,9 @@ export function setupPhyre(ctx) {
     modelTried: false,
     seq: 0,
     heat: null, // {id, c: candidates (6 floats each), scores, n: scored so far}
+    masks: false, // overlay the predicted masks
   };
-  const ps = (state.phyre = { ready: false, taskId: null, action: null, ballPx: null, valid: null, lastSim: null, lastPrediction: null, draws: 0 });
+  const ps = (state.phyre = { ready: false, taskId: null, action: null, ballPx: null, valid: null, lastSim: null, lastPrediction: null, draws: 0, masks: { on: false, drawn: 0 } });
   const canvas = $("phyre-canvas");
 
   // -------------------------------------------------------------------------------------------
@@ -184,7 +185,7 @@ export function setupPhyre(ctx) {
     if (seq !== P.seq) return;
     P.shot = shot;
     ps.lastSim = { status: shot.sim.status, steps: shot.sim.steps, frames: shot.sim.frames.length, boxes: shot.sim.boxes };
-    ps.lastPrediction = shot.prediction ? { score: shot.prediction.score, ms: shot.prediction.ms, boxes: Array.from(shot.prediction.boxes), objects: shot.prediction.objects } : null;
+    ps.lastPrediction = shot.prediction ? { score: shot.prediction.score, ms: shot.prediction.ms, boxes: Array.from(shot.prediction.boxes), objects: shot.prediction.objects, maskSize: shot.prediction.mask_size } : null;
     verdict();
     P.frame = 0;
     play();
@@ -379,11 +380,31 @@ export function setupPhyre(ctx) {
       if (pred && sec >= 1 && sec <= STEPS) {
         const j = sec - 1;
         const q = pred.boxes.subarray((j * pred.objects + o) * 4, (j * pred.objects + o) * 4 + 4);
+        if (P.masks && pred.mask_size) paintMask(g, s, X, Y, q, pred, j * pred.objects + o, col);
         g.setLineDash([s * 2.5, s * 1.5]);
         g.strokeRect(X(q[0]), Y(q[3]), (q[2] - q[0]) * s, (q[3] - q[1]) * s);
       }
       g.restore();
     }
+  }
+
+  /** The predicted mask of one object (`k` = step * objects + object) inside its predicted box:
+   * cells over 50 % filled, translucent, in the object's colour; row 0 is the box's bottom. */
+  function paintMask(g, s, X, Y, q, pred, k, col) {
+    const m = pred.mask_size;
+    const mask = pred.masks.subarray(k * m * m, (k + 1) * m * m);
+    const cw = (q[2] - q[0]) / m;
+    const ch = (q[3] - q[1]) / m;
+    g.save();
+    g.fillStyle = col;
+    g.globalAlpha = 0.35;
+    for (let r = 0; r < m; r++) {
+      for (let c = 0; c < m; c++) {
+        if (mask[r * m + c] > 0.5) g.fillRect(X(q[0] + c * cw), Y(q[1] + (r + 1) * ch), cw * s + 0.5, ch * s + 0.5);
+      }
+    }
+    g.restore();
+    ps.masks.drawn++;
   }
 
   // -------------------------------------------------------------------------------------------
@@ -468,6 +489,10 @@ export function setupPhyre(ctx) {
     P.shot = null;
     pause();
     requestPlace();
+  };
+  $("phyre-masks").onchange = () => {
+    P.masks = ps.masks.on = $("phyre-masks").checked;
+    draw();
   };
   $("phyre-play").onclick = () => (P.playing ? pause() : P.shot ? play() : runShot().catch(showError));
   $("phyre-scrub").oninput = () => {

@@ -232,8 +232,8 @@ async function phyreShot({ id, x, y, r, stride = 6, steps = 10, predict = true, 
   if (predict && m && sim.status !== "invalid") {
     const t0 = performance.now();
     const p = await m.predictPhyre(id, x, y, r, steps);
-    out.prediction = { boxes: p.boxes, score: p.score, objects: p.objects, ms: performance.now() - t0 };
-    return [out, [p.boxes.buffer]];
+    out.prediction = { boxes: p.boxes, masks: p.masks, mask_size: p.mask_size, score: p.score, objects: p.objects, ms: performance.now() - t0 };
+    return [out, [p.boxes.buffer, p.masks.buffer]];
   }
   return out;
 }

@@ -147,9 +147,25 @@ async function phyreChecks(context, name, r) {
   check(pred && pred.boxes.length > 0 && pred.boxes.every(Number.isFinite) && pred.score >= 0 && pred.score <= 1, `PHYRE: predicted boxes and a success probability (${server.phyre.trained ? "shipped" : "untrained"} model, ${pred && pred.ms.toFixed(0)} ms, score ${pred && pred.score.toFixed(2)})`);
   r.phyreMs = ps.lastPrediction.ms;
   const verdict = await page.textContent("#phyre-verdict");
-  check(/Simulator: .*(Solved|Not solved)/.test(verdict) && /Model: \d+% success/.test(verdict), `PHYRE: verdict shown ("${verdict.trim()}")`);
+  // The verdict in words: what the simulator found, what the model predicted (within 5 points
+  // of 50 % it is undecided), and whether they agree.
+  const said = Math.abs(pred.score - 0.5) < 0.05 ? "undecided" : `predicted ${pred.score > 0.5 ? "success" : "failure"}`;
+  const simSaid = ps.lastSim.status === "solved" ? `solved after ${(ps.lastSim.steps / 60).toFixed(1)} s` : "not solved within 1000 steps";
+  check(verdict.trim().startsWith(`Simulator: ${simSaid}. Model: ${said} (${Math.round(pred.score * 100)} %)`), `PHYRE: verdict in words ("${verdict.trim()}")`);
   check((await canvasHash(page, "phyre-canvas")) !== hashBefore, "PHYRE: canvas changed");
   await page.screenshot({ path: join(out, `phyre-${name}.png`) });
+  // The predicted masks: the toggle (a click), then the timeline at 3 s (keyboard) draws them.
+  check(pred.maskSize === 21, `PHYRE: the model predicts ${pred.maskSize}x${pred.maskSize} masks`);
+  await page.click("#phyre-masks");
+  await page.focus("#phyre-scrub");
+  await page.keyboard.press("Home");
+  for (let i = 0; i < 30; i++) await page.keyboard.press("ArrowRight");
+  await page.waitForFunction(() => window.rpinState.phyre.masks.on && window.rpinState.phyre.masks.drawn > 0, null, { timeout: 10000 }).catch(() => {});
+  const masks = await page.evaluate(() => window.rpinState.phyre.masks);
+  check(masks.on && masks.drawn > 0, `PHYRE: mask overlay on, ${masks.drawn} masks drawn`);
+  await page.screenshot({ path: join(out, `phyre-masks-${name}.png`) });
+  await page.click("#phyre-masks");
+  check(!(await page.evaluate(() => window.rpinState.phyre.masks.on)), "PHYRE: mask overlay off again");
   // The link reproduces the run.
   const link = page.url();
   check(/task=/.test(link) && /a=/.test(link), `PHYRE: URL holds task and action (${link.split("#")[1]})`);
