@@ -133,6 +133,18 @@ impl LineLog {
     }
 }
 
+/// A progress bar on stderr: `{what} [bar] pos/len {unit}, elapsed and time left`.
+pub fn progress_bar(len: usize, what: &str, unit: &str) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(len as u64);
+    let template =
+        format!("{what} {{bar:30}} {{pos}}/{{len}} {unit}, {{elapsed}} spent, {{eta}} left");
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(&template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -187,16 +199,4 @@ mod tests {
         LineLog::retain(Path::new("/dev/zero"), |_| true).unwrap();
         let _ = std::fs::remove_dir_all(&d);
     }
-}
-
-/// A progress bar on stderr: `{what} [bar] pos/len {unit}, elapsed and time left`.
-pub fn progress_bar(len: usize, what: &str, unit: &str) -> indicatif::ProgressBar {
-    let bar = indicatif::ProgressBar::new(len as u64);
-    let template =
-        format!("{what} {{bar:30}} {{pos}}/{{len}} {unit}, {{elapsed}} spent, {{eta}} left");
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(&template)
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-    );
-    bar
 }
