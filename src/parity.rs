@@ -99,17 +99,7 @@ impl Report {
             self.max_diff = f32::INFINITY;
             return;
         }
-        let d = ours
-            .iter()
-            .zip(theirs)
-            .map(|(a, b)| {
-                if a.is_nan() || b.is_nan() {
-                    f32::INFINITY
-                } else {
-                    (a - b).abs()
-                }
-            })
-            .fold(0f32, f32::max);
+        let d = max_diff(ours, theirs);
         self.lines
             .push(format!("{name:<22} {shape:?} max_abs_diff {d:.3e}"));
         self.max_diff = self.max_diff.max(d);

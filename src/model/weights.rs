@@ -413,7 +413,8 @@ pub fn param_count(model: &mut Rpin) -> (usize, usize) {
 struct Exporter(Vec<(String, HostTensor)>);
 
 impl HostTensor {
-    fn of<const D: usize>(t: &Tensor<D>) -> Self {
+    /// A tensor's shape and values, read back to the host.
+    pub fn of<const D: usize>(t: &Tensor<D>) -> Self {
         HostTensor {
             shape: t.dims().to_vec(),
             data: t

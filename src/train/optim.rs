@@ -64,17 +64,7 @@ impl Adam {
             names.sort();
             for n in names {
                 let t = &map[n];
-                out.push((
-                    format!("{prefix}/{n}"),
-                    HostTensor {
-                        shape: t.dims().to_vec(),
-                        data: t
-                            .to_data()
-                            .convert::<f32>()
-                            .try_into_vec::<f32>()
-                            .unwrap_or_default(),
-                    },
-                ));
+                out.push((format!("{prefix}/{n}"), HostTensor::of(t)));
             }
         }
         out
