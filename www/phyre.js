@@ -398,9 +398,12 @@ export function setupPhyre(ctx) {
     g.save();
     g.fillStyle = col;
     g.globalAlpha = 0.35;
+    // Cell edges on whole pixels, so that neighbouring cells neither overlap nor leave seams.
+    const xs = Array.from({ length: m + 1 }, (_, c) => Math.round(X(q[0] + c * cw)));
+    const ys = Array.from({ length: m + 1 }, (_, r) => Math.round(Y(q[1] + r * ch)));
     for (let r = 0; r < m; r++) {
       for (let c = 0; c < m; c++) {
-        if (mask[r * m + c] > 0.5) g.fillRect(X(q[0] + c * cw), Y(q[1] + (r + 1) * ch), cw * s + 0.5, ch * s + 0.5);
+        if (mask[r * m + c] > 0.5) g.fillRect(xs[c], ys[r + 1], xs[c + 1] - xs[c], ys[r] - ys[r + 1]);
       }
     }
     g.restore();
