@@ -670,7 +670,7 @@ pub fn phyre_table(
     resume: bool,
     device: &Device,
 ) -> Result<String, String> {
-    let test = crate::sim::phyre::fold0(&settings.setup)
+    let test = crate::data::phyre::fold0(&settings.setup)
         .map_err(|e| e.to_string())?
         .test;
     let n = settings.tasks.min(test.len());

@@ -308,6 +308,16 @@ function play(fromStart) {
   $("play").setAttribute("aria-label", "Pause");
   requestAnimationFrame(tick);
 }
+function saveClip() {
+  if (!S.shot) {
+    showNotice("Strike a ball first: a clip holds a shot.");
+    return;
+  }
+  state.clip = { saving: true };
+  D.saveClip($("table"), () => play(true), () => S.playing, state.clip)
+    .catch(showError)
+    .finally(() => (state.clip.saving = false));
+}
 function pause() {
   S.playing = false;
   state.playing = false;
@@ -554,6 +564,7 @@ $("steps").onchange = () => {
 $("new-table").onclick = () => newScene(Number($("balls").value), (Math.random() * 2 ** 32) >>> 0).catch(showError);
 $("replay").onclick = () => (S.shot ? play(true) : fire());
 $("reset").onclick = resetShot;
+$("save-clip").onclick = saveClip;
 $("play").onclick = () => {
   if (!S.shot) return fire();
   if (S.playing) pause();

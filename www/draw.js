@@ -257,3 +257,50 @@ export function onNextFrame(paint, onError) {
     });
   };
 }
+
+/** Records `canvas` as WebM from now until `playing()` turns false (checked every 100 ms);
+ * resolves to the clip. No dependency: the browser's own MediaRecorder. */
+export function recordCanvas(canvas, playing) {
+  return new Promise((resolve, reject) => {
+    const type = typeof MediaRecorder === "undefined" || !canvas.captureStream ? null : ["video/webm;codecs=vp9", "video/webm;codecs=vp8", "video/webm"].find((t) => MediaRecorder.isTypeSupported(t));
+    if (!type) {
+      reject(new Error("this browser cannot record a canvas as WebM"));
+      return;
+    }
+    const rec = new MediaRecorder(canvas.captureStream(30), { mimeType: type });
+    const chunks = [];
+    rec.ondataavailable = (e) => e.data.size && chunks.push(e.data);
+    rec.onstop = () => resolve(new Blob(chunks, { type: "video/webm" }));
+    rec.onerror = (e) => reject(e.error || new Error("recording failed"));
+    rec.start(100);
+    const poll = () => (playing() ? setTimeout(poll, 100) : setTimeout(() => rec.stop(), 300));
+    setTimeout(poll, 100);
+  });
+}
+
+/** Offers `blob` as a download named `name`. */
+export function saveBlob(blob, name) {
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(blob);
+  a.download = name;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(a.href), 60000);
+}
+
+/** The clip's file name: the page's link (mode, scene, action), made safe for a file system. */
+export function clipName() {
+  const scene = location.hash.slice(1).replace(/%3A/gi, "-").replace(/[^a-z0-9=.,-]+/gi, "_");
+  return `rpin-${scene || "scene"}.webm`;
+}
+
+/** Plays the current comparison from its start while recording it, then saves the clip; the
+ * clip's facts go to `into` (for the page's state). */
+export async function saveClip(canvas, start, playing, into) {
+  start();
+  const blob = await recordCanvas(canvas, playing);
+  const name = clipName();
+  Object.assign(into, { name, bytes: blob.size, type: blob.type, url: URL.createObjectURL(blob) });
+  saveBlob(blob, name);
+}

@@ -1,6 +1,6 @@
 // The PHYRE tab: task browser, place the red ball, simulate, compare RPIN's predicted boxes with
 // the simulator's, and the success verdict. Compute runs in the worker (see worker.js).
-import { fit, onNextFrame } from "./draw.js";
+import { fit, onNextFrame, saveClip } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const SIZE = 256;
@@ -492,6 +492,24 @@ export function setupPhyre(ctx) {
     P.shot = null;
     pause();
     requestPlace();
+  };
+  $("phyre-save-clip").onclick = () => {
+    if (!P.shot) {
+      ctx.showNotice("Run the red ball first: a clip holds a run.");
+      return;
+    }
+    ps.clip = { saving: true };
+    saveClip(
+      canvas,
+      () => {
+        P.frame = 0;
+        play();
+      },
+      () => P.playing,
+      ps.clip,
+    )
+      .catch(showError)
+      .finally(() => (ps.clip.saving = false));
   };
   $("phyre-masks").onchange = () => {
     P.masks = ps.masks.on = $("phyre-masks").checked;

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use super::HostBatch;
 use crate::render::phyre::{model_input, rpin_inputs, rpin_objects, MASK_SIZE, MODEL_SIZE};
 use crate::sim::phyre::{
-    default_actions, fold0, load_tasks, place_ball, pose_bodies, scene_with_ball, simulate, Action,
+    default_actions, load_tasks, place_ball, pose_bodies, scene_with_ball, simulate, Action,
     BodyState, Frame, PhyreTask, Status, FPS,
 };
 use crate::sim::SimError;
@@ -81,6 +81,34 @@ pub struct PhyreSet {
 }
 
 /// Task indices of the split, in fold order.
+/// Train/dev/test task ids of one fold.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+pub struct Fold {
+    pub train: Vec<String>,
+    pub dev: Vec<String>,
+    pub test: Vec<String>,
+}
+
+/// Fold 0 of an eval setup: `"ball_within_template"` or `"ball_cross_template"` (PHYRE's
+/// folds, shipped in `assets/phyre/`).
+pub fn fold0(setup: &str) -> Result<Fold, SimError> {
+    #[derive(Deserialize)]
+    struct Folds {
+        ball_within_template: Fold,
+        ball_cross_template: Fold,
+    }
+    let bad = |e: serde_json::Error| SimError::BadTaskFile(format!("folds_fold0.json: {e}"));
+    let folds: Folds =
+        serde_json::from_str(include_str!("../../assets/phyre/folds_fold0.json")).map_err(bad)?;
+    match setup {
+        "ball_within_template" => Ok(folds.ball_within_template),
+        "ball_cross_template" => Ok(folds.ball_cross_template),
+        _ => Err(SimError::BadArgument(format!(
+            "unknown eval setup {setup:?}"
+        ))),
+    }
+}
+
 /// The paper's name of a setup: PHYRE-W (within-template) or PHYRE-C (cross-template).
 pub fn setup_label(setup: &str) -> &'static str {
     if setup.contains("cross") {

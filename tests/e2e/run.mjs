@@ -339,6 +339,28 @@ async function run(name, flags, { expectBackend, benchN }) {
     r.shotBackend = s.lastPrediction.backend;
     await page.screenshot({ path: join(out, `simb-shot-${name}.png`) });
 
+    // Save a clip: the shot replays while it records, then downloads as WebM named after the
+    // scene; the file starts with WebM's (EBML) magic and plays in a <video>.
+    const [download] = await Promise.all([page.waitForEvent("download", { timeout: 30000 }), page.click("#save-clip")]);
+    const clipPath = join(out, `simb-clip-${name}.webm`);
+    await download.saveAs(clipPath);
+    const clip = readFileSync(clipPath);
+    const clipState = await page.evaluate(() => window.rpinState.clip);
+    check(download.suggestedFilename().endsWith(".webm") && /seed=1234/.test(download.suggestedFilename()), `clip named after the scene (${download.suggestedFilename()})`);
+    check(clip.length > 1000 && clip.subarray(0, 4).equals(Buffer.from([0x1a, 0x45, 0xdf, 0xa3])) && clipState.type === "video/webm" && clipState.bytes === clip.length, `clip is a WebM file of ${clip.length} bytes`);
+    const plays = await page.evaluate(
+      (url) =>
+        new Promise((ok) => {
+          const v = document.createElement("video");
+          v.muted = true;
+          v.onloadeddata = () => ok({ w: v.videoWidth, h: v.videoHeight });
+          v.onerror = () => ok({ error: v.error && v.error.message });
+          v.src = url;
+        }),
+      clipState.url,
+    );
+    check(plays.w > 0 && plays.h > 0, `the clip plays (${plays.w}x${plays.h}${plays.error ? `, ${plays.error}` : ""})`);
+
     // The shared link reproduces scene and shot.
     const link = page.url();
     check(/v=/.test(link) && /seed=1234/.test(link), `URL holds scene and shot (${link.split("#")[1]})`);

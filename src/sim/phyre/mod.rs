@@ -42,8 +42,8 @@ pub use action::{
     UserBall,
 };
 pub use tasks::{
-    default_actions, fold0, load_tasks, parse_tasks, Body, Color, Fold, Goal, PhyreTask, Shape,
-    ShapeType, TaskSet, Template, PALETTE, SCENE_SIZE,
+    default_actions, load_tasks, parse_tasks, Body, Color, Goal, PhyreTask, Shape, ShapeType,
+    TaskSet, Template, PALETTE, SCENE_SIZE,
 };
 pub use world::{
     pose_bodies, scene_with_ball, simulate, simulate_bodies, simulate_user_ball, simulate_with,

@@ -15,9 +15,6 @@ pub const SCENE_SIZE: usize = 256;
 pub static TASKS_BIN: &[u8] = include_bytes!("../../../assets/phyre/tasks.bin");
 /// The first 10 000 actions of PHYRE's default ball action set (30 000 LE f32).
 pub static ACTIONS_10K_BIN: &[u8] = include_bytes!("../../../assets/phyre/actions_10k.bin");
-/// Fold 0 of `ball_within_template` and `ball_cross_template` (JSON).
-pub static FOLDS_FOLD0_JSON: &str = include_str!("../../../assets/phyre/folds_fold0.json");
-
 /// PHYRE colour indices (`shared.Color`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -498,22 +495,4 @@ pub fn default_actions() -> &'static [Action] {
             })
             .collect()
     })
-}
-
-/// Train/dev/test task ids of one fold.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize)]
-pub struct Fold {
-    pub train: Vec<String>,
-    pub dev: Vec<String>,
-    pub test: Vec<String>,
-}
-
-/// Fold 0 of an eval setup: `"ball_within_template"` or `"ball_cross_template"`.
-pub fn fold0(setup: &str) -> Result<Fold, SimError> {
-    let v: serde_json::Value = serde_json::from_str(FOLDS_FOLD0_JSON)
-        .map_err(|e| bad(format!("folds_fold0.json: {e}")))?;
-    let f = v
-        .get(setup)
-        .ok_or_else(|| SimError::BadArgument(format!("unknown eval setup {setup:?}")))?;
-    serde_json::from_value(f.clone()).map_err(|e| bad(format!("folds_fold0.json: {e}")))
 }
