@@ -291,7 +291,13 @@ export function saveBlob(blob, name) {
 
 /** The clip's file name: the page's link (mode, scene, action), made safe for a file system. */
 export function clipName() {
-  const scene = location.hash.slice(1).replace(/%3A/gi, "-").replace(/[^a-z0-9=.,-]+/gi, "_");
+  let hash = location.hash.slice(1);
+  try {
+    hash = decodeURIComponent(hash);
+  } catch {
+    // a malformed escape stays as it is; the next line makes it safe
+  }
+  const scene = hash.replace(/:/g, "-").replace(/[^a-z0-9=.,-]+/gi, "_");
   return `rpin-${scene || "scene"}.webm`;
 }
 
