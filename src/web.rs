@@ -273,6 +273,16 @@ pub fn phyre_scene(task_id: &str) -> Result<JsValue, JsValue> {
     })
 }
 
+/// A task's initial scene as PHYRE draws it (256x256, upright), RGBA bytes for an `ImageData`.
+#[wasm_bindgen(js_name = phyreThumbnail)]
+pub fn phyre_thumbnail(task_id: &str) -> Result<Uint8ClampedArray, JsValue> {
+    let t = phyre_task(task_id)?;
+    let rgb = crate::render::phyre::render_scene(&phyre::scene_with_ball(t, None));
+    Ok(Uint8ClampedArray::from(
+        crate::render::rgb_to_rgba(&rgb).as_slice(),
+    ))
+}
+
 #[derive(Serialize)]
 struct Placement {
     valid: bool,

@@ -115,6 +115,104 @@ export function setupPhyre(ctx) {
   }
 
   // -------------------------------------------------------------------------------------------
+  // Gallery: every template's first task, then one template's tasks, each drawn by the wasm
+  // renderer when it scrolls into view and kept for the next time.
+
+  const thumbs = new Map(); // task id -> ImageData
+  const G = (ps.gallery = { open: false, template: null, drawn: 0, firstMs: null, openedAt: 0 });
+  const dialog = $("phyre-gallery");
+  const grid = $("phyre-gallery-grid");
+  let lazy = null;
+
+  async function thumbnail(cv) {
+    const id = cv.dataset.id;
+    let img = thumbs.get(id);
+    if (!img) {
+      img = new ImageData(await engine.call("phyreThumbnail", { id }), SIZE, SIZE);
+      thumbs.set(id, img);
+    }
+    cv.width = SIZE;
+    cv.height = SIZE;
+    cv.getContext("2d").putImageData(img, 0, 0);
+    G.drawn++;
+    if (G.firstMs === null) G.firstMs = performance.now() - G.openedAt;
+  }
+
+  function tile(id, lines, onPick) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.setAttribute("role", "gridcell");
+    const cv = document.createElement("canvas");
+    cv.dataset.id = id;
+    cv.setAttribute("aria-hidden", "true");
+    b.append(cv);
+    for (const l of lines) b.append(Object.assign(document.createElement("span"), { textContent: l }));
+    b.onclick = onPick;
+    return b;
+  }
+
+  function fillGrid(title, tiles, back) {
+    $("phyre-gallery-title").textContent = title;
+    $("phyre-gallery-back").hidden = !back;
+    grid.textContent = "";
+    if (lazy) lazy.disconnect();
+    lazy = new IntersectionObserver(
+      (entries) => {
+        for (const e of entries) {
+          if (!e.isIntersecting) continue;
+          lazy.unobserve(e.target);
+          thumbnail(e.target).catch(showError);
+        }
+      },
+      { root: grid },
+    );
+    for (const t of tiles) {
+      grid.append(t);
+      lazy.observe(t.firstChild);
+    }
+    tiles[0].focus();
+  }
+
+  function showTemplates() {
+    G.template = null;
+    fillGrid(
+      `PHYRE ball tier: ${P.templates.length} templates`,
+      P.templates.map((t) => tile(t.tasks[0], [t.id, t.description], () => showTasks(t))),
+      false,
+    );
+  }
+
+  function showTasks(t) {
+    G.template = t.id;
+    const pick = (id) => () => {
+      dialog.close();
+      openTask(id).catch(showError);
+    };
+    fillGrid(`${t.id}: ${t.description}`, t.tasks.map((id) => tile(id, [id, t.description], pick(id))), true);
+  }
+
+  $("phyre-gallery-open").onclick = () => {
+    G.open = true;
+    G.openedAt = performance.now();
+    G.firstMs = null;
+    dialog.showModal();
+    showTemplates();
+  };
+  dialog.addEventListener("close", () => (G.open = false));
+  $("phyre-gallery-close").onclick = () => dialog.close();
+  $("phyre-gallery-back").onclick = showTemplates;
+  // Arrow keys move between tiles; a row holds the tiles level with the first.
+  grid.addEventListener("keydown", (ev) => {
+    const tiles = [...grid.children];
+    const i = tiles.indexOf(document.activeElement);
+    const cols = tiles.filter((t) => t.offsetTop === tiles[0].offsetTop).length;
+    const d = { ArrowRight: 1, ArrowLeft: -1, ArrowDown: cols, ArrowUp: -cols }[ev.key];
+    if (i < 0 || d === undefined) return;
+    ev.preventDefault();
+    tiles[Math.min(tiles.length - 1, Math.max(0, i + d))].focus();
+  });
+
+  // -------------------------------------------------------------------------------------------
   // The red ball.
 
   async function place() {

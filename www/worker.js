@@ -290,6 +290,10 @@ const OPS = {
   phyreSolveScore,
   phyreSolveAttempt: ({ attempts }) => solving().attemptNext(attempts) ?? null,
   phyreTasks: () => wasm.phyreTasks(),
+  phyreThumbnail: ({ id }) => {
+    const rgba = wasm.phyreThumbnail(id);
+    return [rgba, [rgba.buffer]];
+  },
   phyreScene: ({ id }) => wasm.phyreScene(id),
   phyreBall: ({ id, x, y, r }) => wasm.phyreBall(id, x, y, r),
   phyreShot,

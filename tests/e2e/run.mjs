@@ -223,7 +223,31 @@ async function phyreChecks(context, name, r) {
   await page.click("#phyre-solve-cancel");
   await page.waitForFunction(() => window.rpinState.phyre.solve.cancelled, null, { timeout: 30000 });
   check(/Cancelled/.test(await page.textContent("#phyre-solve-status")) && (await page.isEnabled("#phyre-solve")), "PHYRE solve: cancel stops it and says so");
-  check(errors.length === 0 && solveErrors.length === 0, `PHYRE: no console errors ${[...errors, ...solveErrors].join(" | ")}`);
+  await page.close();
+  // The gallery: the 25 templates' thumbnails (the first within 1 s), then, by keyboard, a
+  // template's tasks and one of them, which opens in the sandbox and in the link.
+  page = await context.newPage();
+  const galleryErrors = watchConsole(page, `${name}/phyre-gallery`);
+  await page.goto(`${server.url}#mode=phyre&task=00000:000`);
+  await waitReady(page);
+  await page.waitForFunction(() => window.rpinState.phyre && window.rpinState.phyre.ready, null, { timeout: 30000 });
+  await page.click("#phyre-gallery-open");
+  await page.waitForFunction(() => window.rpinState.phyre.gallery.drawn >= 12, null, { timeout: 20000 });
+  const g = await page.evaluate(() => window.rpinState.phyre.gallery);
+  const tiles = await page.locator("#phyre-gallery-grid button").count();
+  check(g.open && tiles === 25 && g.firstMs !== null && g.firstMs <= 1000, `gallery: ${tiles} templates, first thumbnail after ${g.firstMs && g.firstMs.toFixed(0)} ms, ${g.drawn} drawn`);
+  await page.screenshot({ path: join(out, `phyre-gallery-${name}.png`) });
+  await page.keyboard.press("ArrowRight");
+  await page.keyboard.press("Enter");
+  await page.waitForFunction(() => window.rpinState.phyre.gallery.template === "00001", null, { timeout: 10000 }).catch(() => {});
+  const taskTiles = await page.locator("#phyre-gallery-grid button").count();
+  check((await page.evaluate(() => window.rpinState.phyre.gallery.template)) === "00001" && taskTiles === 100, `gallery: ArrowRight + Enter opens template 00001 (${taskTiles} tasks)`);
+  await page.keyboard.press("ArrowDown");
+  await page.keyboard.press("Enter");
+  await page.waitForFunction(() => !window.rpinState.phyre.gallery.open && /^00001:/.test(window.rpinState.phyre.taskId || ""), null, { timeout: 10000 }).catch(() => {});
+  const chosen = await page.evaluate(() => window.rpinState.phyre.taskId);
+  check(/^00001:/.test(chosen) && chosen !== "00001:000" && page.url().includes(`task=${encodeURIComponent(chosen)}`), `gallery: ArrowDown + Enter opens task ${chosen} in the sandbox and the link`);
+  check(errors.length === 0 && solveErrors.length === 0 && galleryErrors.length === 0, `PHYRE: no console errors ${[...errors, ...solveErrors, ...galleryErrors].join(" | ")}`);
   await page.close();
 }
 
