@@ -160,13 +160,8 @@ fn read_checked(
             Dtype::I64 | Dtype::I32 if is_counter(&name) => continue,
             other => return Err(not_float(&name, other)),
         };
-        out.insert(
-            name,
-            HostTensor {
-                shape: view.shape().to_vec(),
-                data,
-            },
-        );
+        let shape = view.shape().to_vec();
+        out.insert(name, HostTensor { shape, data });
     }
     Ok((out, meta))
 }
@@ -196,13 +191,8 @@ pub fn read_pth(path: &std::path::Path) -> Result<TensorMap, WeightsError> {
             DType::F64 => f64s_as_f32(&raw, f64::from_ne_bytes),
             other => return Err(not_float(&name, other)),
         };
-        out.insert(
-            name,
-            HostTensor {
-                shape: t.shape().to_vec(),
-                data,
-            },
-        );
+        let shape = t.shape().to_vec();
+        out.insert(name, HostTensor { shape, data });
     }
     Ok(out)
 }
