@@ -384,19 +384,54 @@ impl TrainFixture {
         Ok((l, parts.total.backward()))
     }
 
-    fn read_json(&self, f: &str) -> Result<serde_json::Value, String> {
+    fn read_json<T: serde::de::DeserializeOwned>(&self, f: &str) -> Result<T, String> {
         let p = self.io_dir.join(f);
         let b = crate::io::read(&p)?;
         serde_json::from_slice(&b).map_err(|e| crate::io::err(&p, e))
     }
 }
 
-fn read_fixture(
+/// What `grads.json` records of the official training step.
+#[derive(serde::Deserialize)]
+struct GradsInfo {
+    iteration: u64,
+    max_iters: u64,
+    loss: f64,
+    /// Per tensor: the gradient's L2 norm and largest magnitude.
+    #[serde(default)]
+    norms: std::collections::BTreeMap<String, Norm>,
+}
+
+#[derive(serde::Deserialize)]
+struct Norm {
+    l2: Option<f64>,
+    absmax: Option<f64>,
+}
+
+/// What `steps.json` records of the three official training steps.
+#[derive(serde::Deserialize)]
+struct StepsInfo {
+    max_iters: u64,
+    base_lr: f64,
+    warmup_iters: u64,
+    weight_decay: f64,
+    batch: u64,
+    start_iteration: u64,
+    steps: Vec<StepInfo>,
+}
+
+#[derive(serde::Deserialize)]
+struct StepInfo {
+    lr: Option<f64>,
+    loss: Option<f64>,
+}
+
+fn read_fixture<T: serde::de::DeserializeOwned>(
     dir: &Path,
     f: &str,
-) -> Result<(serde_json::Value, HashMap<String, IoTensor>), String> {
+) -> Result<(T, HashMap<String, IoTensor>), String> {
     let jp = dir.join(format!("{f}.json"));
-    let json: serde_json::Value =
+    let json: T =
         serde_json::from_slice(&crate::io::read(&jp)?).map_err(|e| crate::io::err(&jp, e))?;
     let sp = dir.join(format!("{f}.safetensors"));
     let tensors = read_io(&crate::io::read(&sp)?)?;
@@ -493,13 +528,8 @@ fn compare_bn(
 /// (`grads.safetensors`), within the fixture README's per-tensor tolerance
 /// `1e-3 * max|g(tensor)| + 1e-5 * max|g(all)|`.
 pub fn run_grads(dir: &Path, inner: &Device) -> Result<Report, String> {
-    let (json, fixture) = read_fixture(dir, "grads")?;
-    let iteration = json["iteration"]
-        .as_u64()
-        .ok_or("grads.json lacks iteration")?;
-    let max_iters = json["max_iters"]
-        .as_u64()
-        .ok_or("grads.json lacks max_iters")?;
+    let (json, fixture): (GradsInfo, _) = read_fixture(dir, "grads")?;
+    let (iteration, max_iters) = (json.iteration, json.max_iters);
     let mut fx = TrainFixture::load(dir, inner, max_iters)?;
     let (l, grads) = fx.backward(iteration)?;
     let mut report = Report {
@@ -508,9 +538,8 @@ pub fn run_grads(dir: &Path, inner: &Device) -> Result<Report, String> {
         failed: false,
         tolerance: 0.0,
     };
-    let official_loss = json["loss"].as_f64().ok_or("grads.json lacks loss")?;
     report.tolerance = 1e-4;
-    report.compare_scalar("loss", l, official_loss);
+    report.compare_scalar("loss", l, json.loss);
     let mut c = GradCollector {
         grads: &grads,
         out: HashMap::new(),
@@ -526,14 +555,11 @@ pub fn run_grads(dir: &Path, inner: &Device) -> Result<Report, String> {
     if theirs.is_empty() {
         return Err("grads.safetensors holds no grad.* tensors".into());
     }
-    let global = json["norms"]
-        .as_object()
-        .map(|m| {
-            m.values()
-                .filter_map(|v| v["absmax"].as_f64())
-                .fold(0f64, f64::max) as f32
-        })
-        .unwrap_or(0.0)
+    let global = (json
+        .norms
+        .values()
+        .filter_map(|n| n.absmax)
+        .fold(0f64, f64::max) as f32)
         .max(theirs.iter().map(|(_, d)| max_abs(d)).fold(0f32, f32::max));
     let (mut worst_ratio, mut worst) = (0f32, String::new());
     let mut sorted = theirs.clone();
@@ -559,12 +585,12 @@ pub fn run_grads(dir: &Path, inner: &Device) -> Result<Report, String> {
     }
     // Tensors kept only as norms: their L2 norm within the same relative tolerance.
     let mut normed = 0;
-    if let Some(norms) = json["norms"].as_object() {
-        for (name, n) in norms {
+    {
+        for (name, n) in &json.norms {
             if theirs.iter().any(|(t, _)| t == name) {
                 continue;
             }
-            let (Some(l2), Some(absmax)) = (n["l2"].as_f64(), n["absmax"].as_f64()) else {
+            let (Some(l2), Some(absmax)) = (n.l2, n.absmax) else {
                 continue;
             };
             let Some(mine) = c.out.get(name) else {
@@ -602,38 +628,25 @@ pub fn run_grads(dir: &Path, inner: &Device) -> Result<Report, String> {
 /// moved by rounding noise alone and are not compared), BatchNorm statistics within 2e-3.
 pub fn run_steps(dir: &Path, inner: &Device) -> Result<Report, String> {
     use crate::train::optim::{learning_rate, Adam};
-    let (json, fixture) = read_fixture(dir, "steps")?;
-    let max_iters = json["max_iters"]
-        .as_u64()
-        .ok_or("steps.json lacks max_iters")?;
-    let base_lr = json["base_lr"].as_f64().ok_or("steps.json lacks base_lr")?;
-    let warmup = json["warmup_iters"]
-        .as_u64()
-        .ok_or("steps.json lacks warmup_iters")?;
-    let wd = json["weight_decay"]
-        .as_f64()
-        .ok_or("steps.json lacks weight_decay")?;
-    let batch = json["batch"].as_u64().ok_or("steps.json lacks batch")?;
-    let mut iteration = json["start_iteration"]
-        .as_u64()
-        .ok_or("steps.json lacks start_iteration")?;
-    let steps = json["steps"]
-        .as_array()
-        .ok_or("steps.json lacks steps")?
-        .clone();
+    let (json, fixture): (StepsInfo, _) = read_fixture(dir, "steps")?;
+    let StepsInfo {
+        max_iters,
+        base_lr,
+        warmup_iters: warmup,
+        weight_decay: wd,
+        batch,
+        start_iteration: mut iteration,
+        steps,
+    } = json;
     let mut fx = TrainFixture::load(dir, inner, max_iters)?;
     // Tensors with an analytically zero gradient (conv biases feeding a BatchNorm).
     let zero_grad: Vec<String> = fx
-        .read_json("grads.json")?
-        .get("norms")
-        .and_then(|n| n.as_object().cloned())
-        .map(|m| {
-            m.into_iter()
-                .filter(|(_, v)| v["absmax"].as_f64().is_some_and(|a| a < 1e-6))
-                .map(|(k, _)| k)
-                .collect()
-        })
-        .unwrap_or_default();
+        .read_json::<GradsInfo>("grads.json")?
+        .norms
+        .into_iter()
+        .filter(|(_, n)| n.absmax.is_some_and(|a| a < 1e-6))
+        .map(|(k, _)| k)
+        .collect();
     let mut report = Report {
         lines: Vec::new(),
         max_diff: 0.0,
@@ -643,7 +656,7 @@ pub fn run_steps(dir: &Path, inner: &Device) -> Result<Report, String> {
     let mut adam = Adam::new(wd as f32);
     for (i, s) in steps.iter().enumerate() {
         let lr = learning_rate(base_lr, warmup, max_iters, iteration);
-        let official_lr = s["lr"].as_f64().unwrap_or(f64::NAN);
+        let official_lr = s.lr.unwrap_or(f64::NAN);
         if !within(
             (lr - official_lr).abs() as f32,
             (1e-9 * official_lr.abs().max(1.0)) as f32,
@@ -655,7 +668,7 @@ pub fn run_steps(dir: &Path, inner: &Device) -> Result<Report, String> {
         }
         let (l, grads) = fx.backward(iteration)?;
         // The README's tolerance for a step's loss is relative to the loss itself.
-        let official = s["loss"].as_f64().unwrap_or(f64::NAN);
+        let official = s.loss.unwrap_or(f64::NAN);
         let rel = ((l as f64 - official) / official).abs() as f32;
         report.lines.push(format!(
             "step {i} loss            ours {l:.7} fixture {official:.7} relative_diff {rel:.3e} (tolerance 1e-4)"
