@@ -760,42 +760,17 @@ fn rpin_cli(args: &[&str]) -> std::process::Output {
 fn cli_bad_input_exits_2_with_one_line() {
     let out = std::env::temp_dir().join(format!("rpin_test_{}.png", std::process::id()));
     let out = out.to_str().unwrap();
-    for args in [
-        vec![
-            "render",
-            "phyre",
-            "--task",
-            "00000:000",
-            "--action",
-            "nan,0.5,0.5",
-            "--out",
-            out,
-        ],
-        vec!["render", "phyre", "--task", "00000:999", "--out", out],
-        vec![
-            "render",
-            "phyre",
-            "--task",
-            "00000:000",
-            "--action",
-            "0.5,0.5",
-            "--out",
-            out,
-        ],
-        vec![
-            "render",
-            "phyre",
-            "--task",
-            "00000:000",
-            "--action",
-            "0.5,0.5,0.5",
-            "--frame",
-            "99",
-            "--out",
-            out,
-        ],
-        vec!["phyre-agree", "--labels", "/nonexistent/labels.json"],
+    for line in [
+        "render phyre --task 00000:000 --action nan,0.5,0.5 --out OUT",
+        "render phyre --task 00000:999 --out OUT",
+        "render phyre --task 00000:000 --action 0.5,0.5 --out OUT",
+        "render phyre --task 00000:000 --action 0.5,0.5,0.5 --frame 99 --out OUT",
+        "phyre-agree --labels /nonexistent/labels.json",
     ] {
+        let args: Vec<&str> = line
+            .split_whitespace()
+            .map(|a| if a == "OUT" { out } else { a })
+            .collect();
         let o = rpin_cli(&args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
         let err = String::from_utf8_lossy(&o.stderr);
