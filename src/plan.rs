@@ -255,19 +255,6 @@ pub fn phyre_inputs(
     crate::model::Batch::new(images, &boxes, &valid, objects)
 }
 
-/// The red balls of `actions` on `task`; an action PHYRE calls invalid is an error naming why.
-pub fn place_balls(task: &PhyreTask, actions: &[Action]) -> Result<Vec<UserBall>, String> {
-    actions
-        .iter()
-        .map(
-            |&a| match crate::sim::phyre::place_ball(task, a).map_err(|e| e.to_string())? {
-                Ok(b) => Ok(b),
-                Err(why) => Err(format!("invalid action: {why}")),
-            },
-        )
-        .collect()
-}
-
 /// The model's inputs for one action on a PHYRE task (batch 1, padded to the model's object
 /// count as in training) and how many objects the scene really has.
 pub fn action_inputs(
@@ -277,7 +264,10 @@ pub fn action_inputs(
 ) -> Result<(crate::model::Batch, usize), String> {
     use crate::render::phyre::{rpin_objects, MODEL_SIZE};
     model.cfg.check_phyre_input(MODEL_SIZE)?;
-    let ball = place_balls(task, &[action])?[0];
+    let ball = match crate::sim::phyre::place_ball(task, action).map_err(|e| e.to_string())? {
+        Ok(b) => b,
+        Err(why) => return Err(format!("invalid action: {why}")),
+    };
     let objects = rpin_objects(&crate::sim::phyre::scene_with_ball(task, Some(ball))).len();
     if objects == 0 {
         return Err("the scene has no object to predict".into());
@@ -286,14 +276,12 @@ pub fn action_inputs(
     Ok((batch, objects.min(model.cfg.max_num_objs)))
 }
 
-/// The classifier's success probability for each ball, `batch` balls per forward pass.
+/// The classifier's success probability for each ball, in one forward pass.
 pub fn score_balls(
     model: &Rpin,
     task: &crate::sim::phyre::PhyreTask,
     balls: &[crate::sim::phyre::UserBall],
-    batch: usize,
     device: &Device,
-    mut progress: impl FnMut(usize),
 ) -> Result<Vec<f32>, String> {
     if !model.cfg.has_classifier() {
         return Err(format!(
@@ -302,20 +290,13 @@ pub fn score_balls(
         ));
     }
     let steps = model.cfg.min_rollouts_for_classifier().max(1);
-    let mut out = Vec::with_capacity(balls.len());
-    for chunk in balls.chunks(batch.max(1)) {
-        let b = phyre_inputs(task, chunk, model.cfg.max_num_objs, device);
-        let o = model.forward(&b, steps, false, None)?;
-        let s = o.score.ok_or("the model gave no success score")?;
-        out.extend(
-            s.into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .map_err(|e| format!("{e:?}"))?,
-        );
-        progress(out.len());
-    }
-    Ok(out)
+    let b = phyre_inputs(task, balls, model.cfg.max_num_objs, device);
+    let o = model.forward(&b, steps, false, None)?;
+    let s = o.score.ok_or("the model gave no success score")?;
+    s.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| format!("{e:?}"))
 }
 
 /// One method's PHYRE planning result.
@@ -423,7 +404,7 @@ impl TaskSolver {
         let from = self.scores.len();
         let to = (from + batch.max(1)).min(self.candidates.len());
         let balls: Vec<UserBall> = self.candidates[from..to].iter().map(|c| c.1).collect();
-        let s = score_balls(model, self.task, &balls, balls.len(), device, |_| {})?;
+        let s = score_balls(model, self.task, &balls, device)?;
         self.scores.extend(s);
         if self.fully_scored() {
             self.ranking = (0..self.scores.len()).collect();
