@@ -610,11 +610,16 @@ fn video_frame_render_helper() {
     ));
 }
 
-/// Predicate selecting the expected error variant.
-type IsKind = fn(&SimError) -> bool;
+/// The variant an error should be, compared by discriminant only.
+fn same_kind(e: &SimError, kind: Kind) -> bool {
+    std::mem::discriminant(e) == std::mem::discriminant(&kind(String::new()))
+}
+
+type Kind = fn(String) -> SimError;
 
 #[test]
 fn bad_inputs_give_typed_errors() {
+    use rpin::sim::SimError::*;
     let ok = SimbConfig::paper();
     assert!(ok.validate().is_ok());
     let with = |f: &dyn Fn(&mut SimbConfig)| {
@@ -622,50 +627,24 @@ fn bad_inputs_give_typed_errors() {
         f(&mut c);
         c
     };
-    let bad_cfgs: Vec<(SimbConfig, IsKind)> = vec![
-        (with(&|c| c.radius[1] = f32::NAN), |e| {
-            matches!(e, SimError::NonFinite(_))
-        }),
-        (with(&|c| c.radius[0] = -1.0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.radius[2] = 0.0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.radius[2] = 40.0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.radius.clear()), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.frames = 0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.speeds.clear()), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.speeds[0] = f32::INFINITY), |e| {
-            matches!(e, SimError::NonFinite(_))
-        }),
-        (with(&|c| c.speeds[0] = -2.0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.speeds[1] = 65.0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.directions = 0), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (with(&|c| c.width = 1), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
-        (SimbConfig::with_balls(200), |e| {
-            matches!(e, SimError::InvalidConfig(_))
-        }),
+    let bad_cfgs: Vec<(SimbConfig, Kind)> = vec![
+        (with(&|c| c.radius[1] = f32::NAN), NonFinite),
+        (with(&|c| c.radius[0] = -1.0), InvalidConfig),
+        (with(&|c| c.radius[2] = 0.0), InvalidConfig),
+        (with(&|c| c.radius[2] = 40.0), InvalidConfig),
+        (with(&|c| c.radius.clear()), InvalidConfig),
+        (with(&|c| c.frames = 0), InvalidConfig),
+        (with(&|c| c.speeds.clear()), InvalidConfig),
+        (with(&|c| c.speeds[0] = f32::INFINITY), NonFinite),
+        (with(&|c| c.speeds[0] = -2.0), InvalidConfig),
+        (with(&|c| c.speeds[1] = 65.0), InvalidConfig),
+        (with(&|c| c.directions = 0), InvalidConfig),
+        (with(&|c| c.width = 1), InvalidConfig),
+        (SimbConfig::with_balls(200), InvalidConfig),
     ];
-    for (cfg, is_expected) in &bad_cfgs {
+    for (cfg, kind) in &bad_cfgs {
         let e = cfg.validate().unwrap_err();
-        assert!(is_expected(&e), "unexpected error {e:?} for {cfg:?}");
+        assert!(same_kind(&e, *kind), "unexpected error {e:?} for {cfg:?}");
         assert!(!e.to_string().is_empty());
         // Every entry point refuses it with the same error.
         assert_eq!(generate(cfg, 1).unwrap_err(), e);
@@ -678,35 +657,24 @@ fn bad_inputs_give_typed_errors() {
     let p = [[10.0f32, 10.0f32], [30.0, 30.0], [50.0, 50.0]];
     let v = [[1.0f32, 0.0f32], [0.0, 0.0], [0.0, 0.0]];
     assert!(simulate(&ok, &p, &v).is_ok());
-    let cases: Vec<(rpin::sim::simb::BallState, IsKind)> = vec![
-        ((vec![[f32::NAN, 10.0], p[1], p[2]], v.to_vec()), |e| {
-            matches!(e, SimError::NonFinite(_))
-        }),
-        ((p.to_vec(), vec![v[0], [0.0, f32::INFINITY], v[2]]), |e| {
-            matches!(e, SimError::NonFinite(_))
-        }),
+    let cases: Vec<(rpin::sim::simb::BallState, Kind)> = vec![
+        ((vec![[f32::NAN, 10.0], p[1], p[2]], v.to_vec()), NonFinite),
+        (
+            (p.to_vec(), vec![v[0], [0.0, f32::INFINITY], v[2]]),
+            NonFinite,
+        ),
         // overlapping start (distance 3 < 4)
-        ((vec![p[0], [13.0, 10.0], p[2]], v.to_vec()), |e| {
-            matches!(e, SimError::Overlap(_))
-        }),
+        ((vec![p[0], [13.0, 10.0], p[2]], v.to_vec()), Overlap),
         // out of the table: centre must be in [2, 61]
-        ((vec![p[0], p[1], [61.5, 30.0]], v.to_vec()), |e| {
-            matches!(e, SimError::OutOfTable(_))
-        }),
-        ((vec![[1.9, 10.0], p[1], p[2]], v.to_vec()), |e| {
-            matches!(e, SimError::OutOfTable(_))
-        }),
-        ((vec![p[0], p[1], [30.0, -5.0]], v.to_vec()), |e| {
-            matches!(e, SimError::OutOfTable(_))
-        }),
-        ((p[..2].to_vec(), v.to_vec()), |e| {
-            matches!(e, SimError::ShapeMismatch(_))
-        }),
+        ((vec![p[0], p[1], [61.5, 30.0]], v.to_vec()), OutOfTable),
+        ((vec![[1.9, 10.0], p[1], p[2]], v.to_vec()), OutOfTable),
+        ((vec![p[0], p[1], [30.0, -5.0]], v.to_vec()), OutOfTable),
+        ((p[..2].to_vec(), v.to_vec()), ShapeMismatch),
     ];
-    for ((pos, vel), is_expected) in &cases {
+    for ((pos, vel), kind) in &cases {
         let e = simulate(&ok, pos, vel).unwrap_err();
         assert!(
-            is_expected(&e),
+            same_kind(&e, *kind),
             "unexpected error {e:?} for {pos:?} {vel:?}"
         );
     }
@@ -744,6 +712,11 @@ mod cli {
         command(args).output().expect("run rpin")
     }
 
+    /// [`rpin`] on a command line split at whitespace (the temporary paths have none).
+    fn rpin_line(line: &str) -> std::process::Output {
+        rpin(&line.split_whitespace().collect::<Vec<_>>())
+    }
+
     fn tmp(name: &str) -> std::path::PathBuf {
         let dir = std::env::temp_dir().join(format!("rpin-simb-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -768,18 +741,10 @@ mod cli {
     #[test]
     fn sim_render_and_bench_commands_work() {
         let out = tmp("d.json");
-        let o = rpin(&[
-            "sim",
-            "simb",
-            "--videos",
-            "3",
-            "--seed",
-            "4",
-            "--out",
-            out.to_str().unwrap(),
-            "--balls",
-            "4",
-        ]);
+        let o = rpin_line(&format!(
+            "sim simb --videos 3 --seed 4 --out {} --balls 4",
+            out.display()
+        ));
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let d: rpin::data::simb::SimbSet =
             serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
@@ -792,18 +757,10 @@ mod cli {
         );
 
         let png = tmp("f.png");
-        let o = rpin(&[
-            "render",
-            "simb",
-            "--seed",
-            "5",
-            "--frame",
-            "7",
-            "--out",
-            png.to_str().unwrap(),
-            "--scale",
-            "3",
-        ]);
+        let o = rpin_line(&format!(
+            "render simb --seed 5 --frame 7 --out {} --scale 3",
+            png.display()
+        ));
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let img = image::open(&png).unwrap().to_rgb8();
         assert_eq!(img.dimensions(), (192, 192));

@@ -71,77 +71,92 @@ enum Cmd {
     },
     /// Plan with the model (SimB: Target State and Hitting; PHYRE: AUCCESS of the classifier's
     /// ranking).
-    Plan {
-        /// simb or phyre (any PHYRE weights with a success classifier; an official state dict
-        /// without rpin's config is read as this configuration).
-        #[arg(long, value_enum, default_value = "simb")]
-        config: Config,
-        /// rpin or official weights (.safetensors or .pth).
-        #[arg(long)]
-        weights: PathBuf,
-        /// SimB tasks per table row; PHYRE fold-0 test tasks (spread evenly over the 500), 1 to
-        /// 1000.
-        #[arg(long, default_value_t = 20, value_parser = usize_in::<1, 1000>)]
-        tasks: usize,
-        #[arg(long, default_value_t = 4000)]
-        seed: u64,
-        /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-        #[arg(long, value_enum, default_value = "ball_within_template")]
-        setup: Setup,
-        /// PHYRE: candidate actions ranked per task (the first valid ones of PHYRE's 10k), 1 to
-        /// 10000.
-        #[arg(long, default_value_t = 200, value_parser = usize_in::<1, 10000>)]
-        candidates: usize,
-        /// PHYRE: simulator attempts per task (AUCCESS uses 100), 1 to 10000.
-        #[arg(long, default_value_t = 100, value_parser = usize_in::<1, 10000>)]
-        attempts: usize,
-        /// Samples per forward pass, 1 to 1024.
-        #[arg(long, default_value_t = 50, value_parser = usize_in::<1, 1024>)]
-        batch: usize,
-        /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
-        #[arg(long, default_value = "cpu")]
-        device: DeviceSpec,
-        /// PHYRE: save each task's result to this JSON-lines file as it finishes.
-        #[arg(long)]
-        results: Option<PathBuf>,
-        /// PHYRE: continue the run saved in --results, skipping the tasks it holds.
-        #[arg(long, requires = "results")]
-        resume: bool,
-    },
+    Plan(PlanArgs),
     /// The paper's prediction tables for trained weights.
-    Eval {
-        /// simb (Table 1 on SimB, Table 3 on SimB-5) or phyre (Table 2 on PHYRE-W or -C).
-        #[arg(long, value_enum, default_value = "simb")]
-        config: Config,
-        /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
-        #[arg(long, value_enum, default_value = "ball_within_template")]
-        setup: Setup,
-        /// PHYRE: fold-0 test tasks simulated (0: all 500).
-        #[arg(long, default_value_t = 100, value_parser = usize_in::<0, 500>)]
-        tasks: usize,
-        /// PHYRE: where the simulated test samples are cached.
-        #[arg(long, default_value = "runs/data")]
-        cache: PathBuf,
-        /// rpin or official weights (.safetensors or .pth).
-        #[arg(long)]
-        weights: PathBuf,
-        /// Test videos (the paper protocol uses 1,000), 1 to 100000.
-        #[arg(long, default_value_t = 1000, value_parser = usize_in::<1, 100000>)]
-        videos: usize,
-        /// Windows per test video, 1 to 100.
-        #[arg(long, default_value_t = 1, value_parser = usize_in::<1, 100>)]
-        per_video: usize,
-        /// Samples per forward pass, 1 to 1024.
-        #[arg(long, default_value_t = 50, value_parser = usize_in::<1, 1024>)]
-        batch: usize,
-        /// SimB: T of the [0, T] and [T, 2T] columns (the paper's 20, whatever horizon the
-        /// weights were trained with), 1 to 1000.
-        #[arg(long, default_value_t = 20, value_parser = usize_in::<1, 1000>)]
-        horizon: usize,
-        /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
-        #[arg(long, default_value = "cpu")]
-        device: DeviceSpec,
-    },
+    Eval(EvalArgs),
+}
+
+#[derive(Args)]
+struct PlanArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    /// SimB tasks per table row; PHYRE fold-0 test tasks (spread evenly over the 500), 1 to
+    /// 1000.
+    #[arg(long, default_value_t = 20, value_parser = usize_in::<1, 1000>)]
+    tasks: usize,
+    #[arg(long, default_value_t = 4000)]
+    seed: u64,
+    /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
+    #[arg(long, value_enum, default_value = "ball_within_template")]
+    setup: Setup,
+    /// PHYRE: candidate actions ranked per task (the first valid ones of PHYRE's 10k), 1 to
+    /// 10000.
+    #[arg(long, default_value_t = 200, value_parser = usize_in::<1, 10000>)]
+    candidates: usize,
+    /// PHYRE: simulator attempts per task (AUCCESS uses 100), 1 to 10000.
+    #[arg(long, default_value_t = 100, value_parser = usize_in::<1, 10000>)]
+    attempts: usize,
+    /// Samples per forward pass, 1 to 1024.
+    #[arg(long, default_value_t = 50, value_parser = usize_in::<1, 1024>)]
+    batch: usize,
+    /// PHYRE: save each task's result to this JSON-lines file as it finishes.
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// PHYRE: continue the run saved in --results, skipping the tasks it holds.
+    #[arg(long, requires = "results")]
+    resume: bool,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    #[command(flatten)]
+    model: ModelArgs,
+    /// PHYRE: ball_within_template (PHYRE-W) or ball_cross_template (PHYRE-C).
+    #[arg(long, value_enum, default_value = "ball_within_template")]
+    setup: Setup,
+    /// PHYRE: fold-0 test tasks simulated (0: all 500).
+    #[arg(long, default_value_t = 100, value_parser = usize_in::<0, 500>)]
+    tasks: usize,
+    /// PHYRE: where the simulated test samples are cached.
+    #[arg(long, default_value = "runs/data")]
+    cache: PathBuf,
+    /// Test videos (the paper protocol uses 1,000), 1 to 100000.
+    #[arg(long, default_value_t = 1000, value_parser = usize_in::<1, 100000>)]
+    videos: usize,
+    /// Windows per test video, 1 to 100.
+    #[arg(long, default_value_t = 1, value_parser = usize_in::<1, 100>)]
+    per_video: usize,
+    /// Samples per forward pass, 1 to 1024.
+    #[arg(long, default_value_t = 50, value_parser = usize_in::<1, 1024>)]
+    batch: usize,
+    /// SimB: T of the [0, T] and [T, 2T] columns (the paper's 20, whatever horizon the
+    /// weights were trained with), 1 to 1000.
+    #[arg(long, default_value_t = 20, value_parser = usize_in::<1, 1000>)]
+    horizon: usize,
+}
+
+/// The trained model that `eval` and `plan` run.
+#[derive(Args)]
+struct ModelArgs {
+    /// simb (SimB and SimB-5 tables, billiard planning) or phyre (PHYRE tables and planning, with
+    /// any PHYRE weights that have a success classifier): what an official state dict without
+    /// rpin's config is read as.
+    #[arg(long, value_enum, default_value = "simb")]
+    config: Config,
+    /// rpin or official weights (.safetensors or .pth).
+    #[arg(long)]
+    weights: PathBuf,
+    /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
+    #[arg(long, default_value = "cpu")]
+    device: DeviceSpec,
+}
+
+impl ModelArgs {
+    fn load(&self) -> Result<(Rpin, Device), String> {
+        let device = rpin::device::open(self.device)?;
+        let model = load_weights(&self.weights, &self.config.preset(), &device)?;
+        Ok((model, device))
+    }
 }
 
 #[derive(Args)]
@@ -415,24 +430,14 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             println!("parameters {p}");
             println!("batchnorm_buffer_elements {b}");
         }
-        Cmd::Eval {
-            config,
-            setup,
-            tasks,
-            cache,
-            weights,
-            videos,
-            per_video,
-            batch,
-            horizon,
-            device,
-        } => {
-            let device = rpin::device::open(device)?;
-            let model = load_weights(&weights, &config.preset(), &device)?;
+        Cmd::Eval(a) => {
+            let (model, device) = a.model.load()?;
             let table = if model.cfg.is_phyre() {
-                rpin::eval::phyre::table(&model, setup.name(), tasks, &cache, batch, &device)?
+                let setup = a.setup.name();
+                rpin::eval::phyre::table(&model, setup, a.tasks, &a.cache, a.batch, &device)?
             } else {
-                rpin::eval::simb::tables(&model, videos, per_video, batch, horizon, &device)?
+                let (videos, per_video, horizon) = (a.videos, a.per_video, a.horizon);
+                rpin::eval::simb::tables(&model, videos, per_video, a.batch, horizon, &device)?
             };
             print!("{table}");
         }
@@ -448,40 +453,21 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             let info = rpin::train::checkpoint::export_weights(&checkpoint, &out, f16)?;
             println!("{info}");
         }
-        Cmd::Plan {
-            config,
-            weights,
-            tasks,
-            seed,
-            setup,
-            candidates,
-            attempts,
-            batch,
-            device,
-            results,
-            resume,
-        } => {
-            let device = rpin::device::open(device)?;
-            let model = load_weights(&weights, &config.preset(), &device)?;
+        Cmd::Plan(a) => {
+            let (model, device) = a.model.load()?;
             let table = if model.cfg.is_phyre() {
                 let settings = rpin::plan::PhyrePlanSettings {
-                    weights: weights.display().to_string(),
-                    setup: setup.name().into(),
-                    tasks,
-                    candidates,
-                    attempts,
-                    seed,
+                    weights: a.model.weights.display().to_string(),
+                    setup: a.setup.name().into(),
+                    tasks: a.tasks,
+                    candidates: a.candidates,
+                    attempts: a.attempts,
+                    seed: a.seed,
                 };
-                rpin::plan::phyre_table(
-                    &model,
-                    &settings,
-                    batch,
-                    results.as_deref(),
-                    resume,
-                    &device,
-                )?
+                let results = a.results.as_deref();
+                rpin::plan::phyre_table(&model, &settings, a.batch, results, a.resume, &device)?
             } else {
-                rpin::plan::simb_table(&model, tasks, seed, &device)?
+                rpin::plan::simb_table(&model, a.tasks, a.seed, &device)?
             };
             print!("{table}");
         }

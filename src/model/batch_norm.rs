@@ -9,6 +9,7 @@ use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{
     backend_extension, Autodiff, Backend, BackendTypes, Dispatch, DispatchDevice, Flex, Scalar,
@@ -55,18 +56,27 @@ pub trait FusedBatchNorm: Backend {
             Self::float_reshape(var, Shape::new([c])),
         )
     }
+}
 
-    /// The gradients `(dx, dweight, dbias)` of [`Self::fused_batch_norm`] for the output
-    /// gradient `dy`.
-    fn fused_batch_norm_backward(
-        dy: FloatTensor<Self>,
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        mean: FloatTensor<Self>,
-        var: FloatTensor<Self>,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        let g = Self::batch_norm_train_backward(x, weight, mean, var, BN_EPS, dy);
-        (g.x_grad, g.gamma_grad, g.beta_grad)
+/// What the backward pass of [`FusedBatchNorm::fused_batch_norm`] keeps from its forward pass.
+#[derive(Clone, Debug)]
+pub struct BnSaved<B: Backend> {
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    mean: FloatTensor<B>,
+    var: FloatTensor<B>,
+}
+
+/// The backward pass of [`FusedBatchNorm::fused_batch_norm`] on an inner (non-autodiff) backend.
+pub trait BatchNormGrad: Backend {
+    /// `[dx, dweight, dbias]` for the output gradient `dy`.
+    fn batch_norm_grad(dy: FloatTensor<Self>, saved: BnSaved<Self>) -> [FloatTensor<Self>; 3];
+}
+
+impl BatchNormGrad for Flex {
+    fn batch_norm_grad(dy: FloatTensor<Self>, s: BnSaved<Self>) -> [FloatTensor<Self>; 3] {
+        let g = Self::batch_norm_train_backward(s.x, s.weight, s.mean, s.var, BN_EPS, dy);
+        [g.x_grad, g.gamma_grad, g.beta_grad]
     }
 }
 
@@ -93,58 +103,43 @@ impl FusedBatchNorm for burn::backend::LibTorch {
         let var = inv_std.pow_tensor_scalar(-2.0) - BN_EPS;
         (TchTensor::new(y), TchTensor::new(mean), TchTensor::new(var))
     }
+}
 
+#[cfg(feature = "tch")]
+impl BatchNormGrad for burn::backend::LibTorch {
     // LibTorch exports no CPU kernel for the backward (its `native_batch_norm_backward` is not
     // in the C API), so this is the closed form, arranged as three passes over the data:
     // dx = w / std * (dy - mean(dy) - x_hat * mean(dy * x_hat)) = a * dy + b * x + c per channel.
-    fn fused_batch_norm_backward(
-        dy: FloatTensor<Self>,
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        mean: FloatTensor<Self>,
-        var: FloatTensor<Self>,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
+    fn batch_norm_grad(dy: FloatTensor<Self>, s: BnSaved<Self>) -> [FloatTensor<Self>; 3] {
         use burn::backend::libtorch::TchTensor;
-        let (dy, x, mean) = (dy.tensor, x.tensor, mean.tensor);
-        let c = weight.tensor.size()[0];
+        let (dy, x, mean) = (dy.tensor, s.x.tensor, s.mean.tensor);
+        let c = s.weight.tensor.size()[0];
         let per_channel = [1, c, 1, 1];
         let dims: &[i64] = &[0, 2, 3];
         let count = (x.numel() as i64 / c) as f64;
-        let inv_std = (var.tensor + BN_EPS).rsqrt();
+        let inv_std = (s.var.tensor + BN_EPS).rsqrt();
         let dbias = dy.sum_dim_intlist(dims, false, tch::Kind::Float);
         let dy_x = (&dy * &x).sum_dim_intlist(dims, false, tch::Kind::Float);
         let dweight = (dy_x - &mean * &dbias) * &inv_std;
-        let a = &weight.tensor * &inv_std;
+        let a = &s.weight.tensor * &inv_std;
         let b = -(&a * &inv_std * &dweight) / count;
         let offset = (&a * (&mean * &inv_std * &dweight - &dbias)) / count;
         let mut dx = offset.view(per_channel).addcmul(&dy, &a.view(per_channel));
         let _ = dx.addcmul_(&x, &b.view(per_channel));
-        (
-            TchTensor::new(dx),
-            TchTensor::new(dweight),
-            TchTensor::new(dbias),
-        )
+        [dx, dweight, dbias].map(TchTensor::new)
     }
 }
 
 #[derive(Debug)]
 struct BatchNormBackward;
 
-impl<B: FusedBatchNorm> Backward<B, 3> for BatchNormBackward {
-    /// `x`, weight, batch mean, batch variance.
-    type State = (
-        FloatTensor<B>,
-        FloatTensor<B>,
-        FloatTensor<B>,
-        FloatTensor<B>,
-    );
+impl<B: FusedBatchNorm + BatchNormGrad> Backward<B, 3> for BatchNormBackward {
+    type State = BnSaved<B>;
 
     fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x, node_weight, node_bias] = ops.parents;
         let dy = grads.consume::<B>(&ops.node);
-        let (x, weight, mean, var) = ops.state;
-        let (dx, dweight, dbias) = B::fused_batch_norm_backward(dy, x, weight, mean, var);
-        for (node, grad) in [(node_x, dx), (node_weight, dweight), (node_bias, dbias)] {
+        let grad = B::batch_norm_grad(dy, ops.state);
+        for (node, grad) in ops.parents.into_iter().zip(grad) {
             if let Some(node) = node {
                 grads.register::<B>(node.id, grad);
             }
@@ -152,7 +147,7 @@ impl<B: FusedBatchNorm> Backward<B, 3> for BatchNormBackward {
     }
 }
 
-impl<B: FusedBatchNorm, C: CheckpointStrategy> FusedBatchNorm for Autodiff<B, C> {
+impl<B: FusedBatchNorm + BatchNormGrad, C: CheckpointStrategy> FusedBatchNorm for Autodiff<B, C> {
     fn fused_batch_norm(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
@@ -168,41 +163,18 @@ impl<B: FusedBatchNorm, C: CheckpointStrategy> FusedBatchNorm for Autodiff<B, C>
             .compute_bound()
             .stateful()
         {
-            OpsKind::Tracked(prep) => prep.finish(
-                (
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    mean.clone(),
-                    var.clone(),
-                ),
-                y,
-            ),
+            OpsKind::Tracked(prep) => {
+                let saved = BnSaved {
+                    x: x.into_primitive(),
+                    weight: weight.into_primitive(),
+                    mean: mean.clone(),
+                    var: var.clone(),
+                };
+                prep.finish(saved, y)
+            }
             OpsKind::UnTracked(prep) => prep.finish(y),
         };
         (y, constant::<B, C>(mean), constant::<B, C>(var))
-    }
-
-    // Only the inner backend's backward is called (by `BatchNormBackward`); this is the same
-    // computation on constants, for completeness of the trait.
-    fn fused_batch_norm_backward(
-        dy: FloatTensor<Self>,
-        x: FloatTensor<Self>,
-        weight: FloatTensor<Self>,
-        mean: FloatTensor<Self>,
-        var: FloatTensor<Self>,
-    ) -> (FloatTensor<Self>, FloatTensor<Self>, FloatTensor<Self>) {
-        let (dx, dweight, dbias) = B::fused_batch_norm_backward(
-            dy.into_primitive(),
-            x.into_primitive(),
-            weight.into_primitive(),
-            mean.into_primitive(),
-            var.into_primitive(),
-        );
-        (
-            constant::<B, C>(dx),
-            constant::<B, C>(dweight),
-            constant::<B, C>(dbias),
-        )
     }
 }
 

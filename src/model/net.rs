@@ -87,14 +87,7 @@ impl Batch {
                 object_weight[bi * objects + i] = v[i] * v[first];
             }
         }
-        Batch {
-            images,
-            rois,
-            pair_valid,
-            object_weight,
-            batch: b,
-            objects,
-        }
+        Self::from_parts(images, rois, pair_valid, object_weight, objects)
     }
 
     /// From the official tensors: `rois` `(B, N, O, 5)` and `g_idx` `(B, O*(O-1), 3)`.
@@ -143,14 +136,31 @@ impl Batch {
                 }
             }
         }
-        Ok(Batch {
+        Ok(Self::from_parts(
             images,
             rois,
             pair_valid,
             object_weight,
-            batch: b,
             objects,
-        })
+        ))
+    }
+
+    fn from_parts(
+        images: Tensor<5>,
+        rois: Vec<Roi>,
+        pair_valid: Vec<f32>,
+        object_weight: Vec<f32>,
+        objects: usize,
+    ) -> Self {
+        let batch = images.dims()[0];
+        Batch {
+            images,
+            rois,
+            pair_valid,
+            object_weight,
+            batch,
+            objects,
+        }
     }
 }
 

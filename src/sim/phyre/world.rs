@@ -814,17 +814,27 @@ pub fn simulate_with(
     record: bool,
     params: &SimParams,
 ) -> Result<Outcome, SimError> {
-    if stride == 0 {
-        return Err(SimError::BadArgument("stride must be >= 1".into()));
-    }
     let ball = match action {
         None => None,
         Some(a) => match place_ball(task, a)? {
             Ok(b) => Some(b),
-            Err(_) => return Ok(Outcome::invalid()),
+            Err(_) => return invalid_outcome(stride),
         },
     };
     simulate_with_ball(task, ball, stride, record, params)
+}
+
+fn check_stride(stride: usize) -> Result<(), SimError> {
+    if stride == 0 {
+        return Err(SimError::BadArgument("stride must be >= 1".into()));
+    }
+    Ok(())
+}
+
+/// An action PHYRE rejects, once the stride is known to be valid.
+fn invalid_outcome(stride: usize) -> Result<Outcome, SimError> {
+    check_stride(stride)?;
+    Ok(Outcome::invalid())
 }
 
 /// The task's bodies plus `ball`, simulated.
@@ -860,16 +870,13 @@ pub fn simulate_user_ball(
             ball.radius
         )));
     }
-    if stride == 0 {
-        return Err(SimError::BadArgument("stride must be >= 1".into()));
-    }
     let size = super::tasks::SCENE_SIZE as i32;
     let inside = ball.radius <= ball.x
         && ball.x <= size - ball.radius
         && ball.radius <= ball.y
         && ball.y <= size - ball.radius;
     if !inside || check_ball(task, ball).is_err() {
-        return Ok(Outcome::invalid());
+        return invalid_outcome(stride);
     }
     simulate_with_ball(task, Some(ball), stride, record, &SimParams::default())
 }
@@ -884,9 +891,7 @@ pub fn simulate_bodies(
     record: bool,
     params: &SimParams,
 ) -> Result<Outcome, SimError> {
-    if stride == 0 {
-        return Err(SimError::BadArgument("stride must be >= 1".into()));
-    }
+    check_stride(stride)?;
     let mut w = PhyreWorld::new(task, bodies, params)?;
     let mut frames = Vec::new();
     let mut states = Vec::new();
