@@ -25,27 +25,36 @@ pub fn candidate_actions() -> Vec<[f32; 2]> {
     out
 }
 
-fn strike(cfg: &SimbConfig, pos: &[[f32; 2]], v: [f32; 2]) -> Result<SimbVideo, SimError> {
+fn strike(
+    cfg: &SimbConfig,
+    pos: &[[f32; 2]],
+    cue: usize,
+    v: [f32; 2],
+) -> Result<SimbVideo, SimError> {
     let mut vel = vec![[0.0f32; 2]; pos.len()];
-    vel[0] = v;
+    vel[cue] = v;
     simulate(cfg, pos, &vel)
 }
 
-/// Mean ball distance in pixels between two configurations.
-fn distance(a: &[[f32; 2]], b: &[[f32; 2]]) -> f64 {
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| (((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)) as f64).sqrt())
+/// Mean distance in pixels of the listed balls from their targets.
+fn distance(state: &[[f32; 2]], target: &[(usize, [f32; 2])]) -> f64 {
+    target
+        .iter()
+        .map(|&(b, q)| {
+            let p = state[b];
+            (((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)) as f64).sqrt()
+        })
         .sum::<f64>()
-        / a.len().max(1) as f64
+        / target.len().max(1) as f64
 }
 
 /// How far the least-moved ball other than the cue got from its start (px) within the first
-/// `steps` frames: positive for every strike that hits both, 0 for one that misses one.
-fn least_push(traj: &[Vec<[f32; 2]>], steps: usize) -> f32 {
+/// `steps` frames: positive for every strike that hits them all, 0 for one that misses one.
+fn least_push(traj: &[Vec<[f32; 2]>], cue: usize, steps: usize) -> f32 {
     let start = &traj[0];
     let end = steps.min(traj.len() - 1);
-    (1..start.len())
+    (0..start.len())
+        .filter(|&b| b != cue)
         .map(|b| {
             traj[..=end]
                 .iter()
@@ -55,56 +64,223 @@ fn least_push(traj: &[Vec<[f32; 2]>], steps: usize) -> f32 {
         .fold(f32::INFINITY, f32::min)
 }
 
-/// Both balls other than the cue were set moving within the first `steps` frames.
-fn hit_all(traj: &[Vec<[f32; 2]>], steps: usize) -> bool {
-    least_push(traj, steps) > 0.5
+/// Frames the planner predicts (frame 0 = the strike).
+pub const SHOT_HORIZON: usize = 50;
+/// Candidates per forward pass when planning a whole table at once.
+const SHOT_BATCH: usize = 30;
+/// An executed Target State shot succeeds within this distance (px, one ball diameter).
+pub const TARGET_REACHED_PX: f64 = 4.0;
+
+/// The paper's billiard goals (Table 4). As JSON: `{"kind": "hitting", "within": 50}` or
+/// `{"kind": "target", "at": [[1, [x, y]]], "step": 40}`.
+#[derive(Clone, Debug, PartialEq, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum ShotGoal {
+    /// Set every ball other than the cue moving within `within` frames.
+    Hitting { within: usize },
+    /// The listed balls (index, pixels) where they should be at frame `step`; the executed
+    /// shot is judged by its closest frame within 5 of `step`, as the paper does.
+    Target {
+        at: Vec<(usize, [f32; 2])>,
+        step: usize,
+    },
 }
 
-/// Predicted centres `[candidate][frame][ball]` for frames 0..=horizon: frames 0..k come from
-/// the simulator (the model's input), the rest from the rollout.
-fn predict_all(
-    model: &Rpin,
-    cfg: &SimbConfig,
-    videos: Vec<SimbVideo>,
-    horizon: usize,
-    device: &Device,
-) -> Result<Vec<Vec<Vec<[f32; 2]>>>, String> {
-    let k = model.cfg.input_size;
-    let o = cfg.radius.len();
-    let steps = horizon + 1 - k;
-    let set = SimbSet {
-        cfg: cfg.clone(),
-        videos,
-    };
-    let windows: Vec<(usize, usize)> = (0..set.videos.len()).map(|i| (i, 0)).collect();
-    let mut out = Vec::new();
-    for chunk in windows.chunks(30) {
+impl ShotGoal {
+    /// Whether `goal` can be asked of a table of `balls` balls (the step within the horizon).
+    pub fn check(&self, balls: usize) -> Result<(), String> {
+        match self {
+            ShotGoal::Hitting { within } if (1..=SHOT_HORIZON).contains(within) => Ok(()),
+            ShotGoal::Hitting { within } => Err(format!(
+                "hitting within {within} frames: it must be 1 to {SHOT_HORIZON}"
+            )),
+            ShotGoal::Target { at, step } => {
+                if !(1..=SHOT_HORIZON).contains(step) {
+                    return Err(format!(
+                        "target step {step}: it must be 1 to {SHOT_HORIZON}"
+                    ));
+                }
+                if at.is_empty() {
+                    return Err("a target needs at least one ball".into());
+                }
+                match at
+                    .iter()
+                    .find(|(b, q)| *b >= balls || !q.iter().all(|v| v.is_finite()))
+                {
+                    Some((b, q)) => Err(format!("target ball {b} at {q:?} is not on the table")),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+}
+
+/// What an executed shot did in the simulator.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ShotOutcome {
+    pub candidate: usize,
+    pub strike: [f32; 2],
+    /// Hitting: the least-moved other ball's largest displacement (px); Target State: the
+    /// executed distance from the target (px).
+    pub measure: f64,
+    pub success: bool,
+}
+
+/// Plans one strike of the cue ball on one table: simulates the 60 candidate strikes, predicts
+/// each one's rollout from its first k frames (a batch at a time, so a caller can show
+/// progress), and ranks them for a goal.
+pub struct ShotPlanner {
+    cfg: SimbConfig,
+    cue: usize,
+    strikes: Vec<[f32; 2]>,
+    truth: Vec<SimbVideo>,
+    /// Centres `[candidate][frame][ball]` for frames 0..=SHOT_HORIZON: frames 0..k from the
+    /// simulator (the model's input), the rest from the rollout.
+    predicted: Vec<Vec<Vec<[f32; 2]>>>,
+}
+
+impl ShotPlanner {
+    pub fn new(cfg: &SimbConfig, start: &[[f32; 2]], cue: usize) -> Result<Self, SimError> {
+        if cue >= start.len() {
+            return Err(SimError::BadArgument(format!(
+                "cue ball {cue} of {} balls",
+                start.len()
+            )));
+        }
+        let mut cfg = cfg.clone();
+        cfg.frames = cfg.frames.max(SHOT_HORIZON + 6);
+        let strikes = candidate_actions();
+        let truth = strikes
+            .iter()
+            .map(|&v| strike(&cfg, start, cue, v))
+            .collect::<Result<_, _>>()?;
+        Ok(ShotPlanner {
+            cfg,
+            cue,
+            strikes,
+            truth,
+            predicted: Vec::new(),
+        })
+    }
+
+    pub fn strikes(&self) -> &[[f32; 2]] {
+        &self.strikes
+    }
+
+    /// Candidates predicted so far (in candidate order).
+    pub fn predicted(&self) -> usize {
+        self.predicted.len()
+    }
+
+    pub fn done(&self) -> bool {
+        self.predicted.len() == self.strikes.len()
+    }
+
+    /// Predicts the next `batch` candidates' rollouts; returns how many are predicted.
+    pub fn predict_next(
+        &mut self,
+        model: &Rpin,
+        batch: usize,
+        device: &Device,
+    ) -> Result<usize, String> {
+        let (from, k) = (self.predicted.len(), model.cfg.input_size);
+        let to = (from + batch.max(1)).min(self.strikes.len());
+        if from == to {
+            return Ok(to);
+        }
+        if k > SHOT_HORIZON {
+            return Err(format!("the model reads {k} frames, more than the horizon"));
+        }
+        let o = self.cfg.radius.len();
+        let steps = SHOT_HORIZON + 1 - k;
+        let set = SimbSet {
+            cfg: self.cfg.clone(),
+            videos: self.truth[from..to].to_vec(),
+        };
+        let windows: Vec<(usize, usize)> = (0..to - from).map(|i| (i, 0)).collect();
         // Targets are not needed; fill_batch wants k + t frames, which the video has.
-        let hb = fill_batch(&set, chunk, &[], k, 1, o);
+        let hb = fill_batch(&set, &windows, &[], k, 1, o);
         let (b, _) = to_device(&hb, device);
-        let pred = model.forward(&b, steps, false, None)?;
-        let p = pred
+        let p = model
+            .forward(&b, steps, false, None)?
             .boxes
             .into_data()
             .convert::<f32>()
             .try_into_vec::<f32>()
             .map_err(|e| format!("{e:?}"))?;
-        for (i, &(v, _)) in chunk.iter().enumerate() {
-            let mut traj: Vec<Vec<[f32; 2]>> = set.videos[v].positions[..k].to_vec();
+        let (w, h) = (self.cfg.width as f32, self.cfg.height as f32);
+        for (i, video) in set.videos.iter().enumerate() {
+            let mut traj: Vec<Vec<[f32; 2]>> = video.positions[..k].to_vec();
             for s in 0..steps {
-                traj.push(
-                    (0..o)
-                        .map(|j| {
-                            let q = ((i * steps + s) * o + j) * 4;
-                            [p[q] * cfg.width as f32, p[q + 1] * cfg.height as f32]
-                        })
-                        .collect(),
-                );
+                let at = |j: usize| ((i * steps + s) * o + j) * 4;
+                traj.push((0..o).map(|j| [p[at(j)] * w, p[at(j) + 1] * h]).collect());
             }
-            out.push(traj);
+            self.predicted.push(traj);
         }
+        Ok(to)
     }
-    Ok(out)
+
+    /// Predicts every candidate left.
+    pub fn predict_all(&mut self, model: &Rpin, device: &Device) -> Result<(), String> {
+        while !self.done() {
+            self.predict_next(model, SHOT_BATCH, device)?;
+        }
+        Ok(())
+    }
+
+    /// The predicted rollouts, `[candidate][frame][ball]` centres in pixels.
+    pub fn rollouts(&self) -> &[Vec<Vec<[f32; 2]>>] {
+        &self.predicted
+    }
+
+    /// Each predicted candidate's cost for `goal` by its predicted rollout, lower is better:
+    /// the predicted distance from the target, or minus the least push. A rollout never keeps
+    /// a resting ball exactly still, so Hitting prefers the strike whose least-moved other ball
+    /// moves farthest rather than the first one past a threshold.
+    pub fn costs(&self, goal: &ShotGoal) -> Vec<f64> {
+        self.predicted
+            .iter()
+            .map(|p| match goal {
+                ShotGoal::Hitting { within } => -(least_push(p, self.cue, *within) as f64),
+                ShotGoal::Target { at, step } => distance(&p[*step], at),
+            })
+            .collect()
+    }
+
+    /// The predicted candidate of least cost (the first of equals).
+    pub fn best(&self, goal: &ShotGoal) -> Option<usize> {
+        let c = self.costs(goal);
+        (0..c.len()).min_by(|&a, &b| c[a].total_cmp(&c[b]))
+    }
+
+    /// The simulator's video of candidate `i`.
+    pub fn video(&self, i: usize) -> Option<&SimbVideo> {
+        self.truth.get(i)
+    }
+
+    /// Candidate `i` executed in the simulator and judged by `goal`.
+    pub fn outcome(&self, i: usize, goal: &ShotGoal) -> Option<ShotOutcome> {
+        let traj = &self.truth.get(i)?.positions;
+        let (measure, success) = match goal {
+            ShotGoal::Hitting { within } => {
+                let push = least_push(traj, self.cue, *within) as f64;
+                (push, push > 0.5)
+            }
+            ShotGoal::Target { at, step } => {
+                let d = (step.saturating_sub(5)..=step + 5)
+                    .filter_map(|t| traj.get(t))
+                    .map(|f| distance(f, at))
+                    .fold(f64::INFINITY, f64::min);
+                (d, d <= TARGET_REACHED_PX)
+            }
+        };
+        Some(ShotOutcome {
+            candidate: i,
+            strike: self.strikes[i],
+            measure,
+            success,
+        })
+    }
 }
 
 pub struct PlanResult {
@@ -115,8 +291,8 @@ pub struct PlanResult {
     pub hit_random: f64,
 }
 
-/// Target State and Hitting on `tasks` random tables (3 balls, seeds from `seed`);
-/// `progress` sees the tasks done.
+/// Target State and Hitting on `tasks` random tables (3 balls, seeds from `seed`; the cue is
+/// ball 0); `progress` sees the tasks done.
 pub fn plan_simb(
     model: &Rpin,
     tasks: usize,
@@ -125,44 +301,36 @@ pub fn plan_simb(
     mut progress: impl FnMut(usize),
 ) -> Result<PlanResult, String> {
     let cfg = SimbConfig::with_balls(3);
-    let cands = candidate_actions();
+    let n_cands = candidate_actions().len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut tm, mut tr, mut hm, mut hr) = (0.0, 0.0, 0usize, 0usize);
+    let measure = |p: &ShotPlanner, i: usize, goal: &ShotGoal| {
+        p.outcome(i, goal)
+            .ok_or_else(|| format!("no candidate {i}"))
+    };
     for task in 0..tasks {
         let (pos, _) =
             initial_state(&cfg, video_seed(seed, task as u64)).map_err(|e| e.to_string())?;
-        let truth: Vec<SimbVideo> = cands
+        let mut planner = ShotPlanner::new(&cfg, &pos, 0).map_err(|e| e.to_string())?;
+        planner.predict_all(model, device)?;
+
+        // Target State: the configuration 40 steps after a hidden strike.
+        let hidden = rng.random_range(0..n_cands);
+        let at = planner.truth[hidden].positions[40]
             .iter()
-            .map(|&v| strike(&cfg, &pos, v))
-            .collect::<Result<_, _>>()
-            .map_err(|e| e.to_string())?;
-        let pred = predict_all(model, &cfg, truth.clone(), 50, device)?;
+            .copied()
+            .enumerate()
+            .collect();
+        let goal = ShotGoal::Target { at, step: 40 };
+        let best = planner.best(&goal).unwrap_or(0);
+        tm += measure(&planner, best, &goal)?.measure;
+        tr += measure(&planner, rng.random_range(0..n_cands), &goal)?.measure;
 
-        // Target state: the configuration 40 steps after a hidden strike.
-        let hidden = rng.random_range(0..cands.len());
-        let target = truth[hidden].positions[40].clone();
-        let executed_score = |a: usize| -> f64 {
-            (35..=45)
-                .map(|t| distance(&truth[a].positions[t], &target))
-                .fold(f64::INFINITY, f64::min)
-        };
-        let best = (0..cands.len())
-            .min_by(|&a, &b| {
-                distance(&pred[a][40], &target).total_cmp(&distance(&pred[b][40], &target))
-            })
-            .unwrap_or(0);
-        tm += executed_score(best);
-        tr += executed_score(rng.random_range(0..cands.len()));
-
-        // Hitting: strike so that both other balls are hit within 50 steps. A rollout never
-        // keeps a resting ball exactly still, so the model's pick is the strike whose predicted
-        // least-moved ball moves farthest, not the first one past a threshold.
-        let push: Vec<f32> = pred.iter().map(|p| least_push(p, 50)).collect();
-        let chosen = (0..cands.len())
-            .max_by(|&a, &b| push[a].total_cmp(&push[b]))
-            .unwrap_or(0);
-        hm += hit_all(&truth[chosen].positions, 50) as usize;
-        hr += hit_all(&truth[rng.random_range(0..cands.len())].positions, 50) as usize;
+        // Hitting: strike so that both other balls are hit within 50 steps.
+        let goal = ShotGoal::Hitting { within: 50 };
+        let chosen = planner.best(&goal).unwrap_or(0);
+        hm += measure(&planner, chosen, &goal)?.success as usize;
+        hr += measure(&planner, rng.random_range(0..n_cands), &goal)?.success as usize;
         progress(task + 1);
     }
     let n = tasks.max(1) as f64;
@@ -283,12 +451,7 @@ pub fn score_balls(
     balls: &[crate::sim::phyre::UserBall],
     device: &Device,
 ) -> Result<Vec<f32>, String> {
-    if !model.cfg.has_classifier() {
-        return Err(format!(
-            "the '{}' model has no success classifier",
-            model.cfg.name
-        ));
-    }
+    model.cfg.check_classifier()?;
     let steps = model.cfg.min_rollouts_for_classifier().max(1);
     let b = phyre_inputs(task, balls, model.cfg.max_num_objs, device);
     let o = model.forward(&b, steps, false, None)?;
@@ -383,6 +546,15 @@ impl TaskSolver {
 
     pub fn candidates(&self) -> &[(Action, UserBall)] {
         &self.candidates
+    }
+
+    /// The candidates flat, `[x, y, r, ball x, ball y, ball radius]` each (the action in [0, 1],
+    /// the ball in scene pixels).
+    pub fn candidate_rows(&self) -> Vec<f32> {
+        self.candidates
+            .iter()
+            .flat_map(|(a, b)| [a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32])
+            .collect()
     }
 
     /// Scores so far, in candidate order.

@@ -17,11 +17,12 @@ use js_sys::{Float32Array, Promise, Uint8ClampedArray};
 use serde::Serialize;
 use wasm_bindgen::prelude::*;
 
+use crate::data::phyre::{catalogue, placement, rollout, ScenePrediction, SceneView};
+use crate::data::simb::table_scene;
 use crate::model::{weights, Rpin, RpinConfig};
-use crate::plan::{Attempt, TaskSolver};
-use crate::render::phyre::{model_box_to_scene, predicted_box_to_scene, rpin_objects};
-use crate::render::{ball_colour, render_simb};
-use crate::sim::phyre::{self as phyre, Action, PhyreTask, UserBall};
+use crate::plan::{Attempt, ShotGoal, ShotPlanner, TaskSolver};
+use crate::render::render_simb;
+use crate::sim::phyre::{self as phyre, Action, PhyreTask};
 use crate::sim::simb::{self, SimbConfig};
 
 /// Fewest and most balls the page's SimB table takes.
@@ -111,56 +112,14 @@ fn check_steps(steps: usize) -> Result<(), JsValue> {
     Ok(())
 }
 
-/// `[x, y]` pairs of a flat state of `balls` balls, all finite.
 fn pairs(flat: &[f32], balls: usize, what: &str) -> Result<Vec<[f32; 2]>, JsValue> {
-    if flat.len() != 2 * balls {
-        return Err(err(format!(
-            "{what}: {} numbers for {balls} balls, expected {}",
-            flat.len(),
-            2 * balls
-        )));
-    }
-    if let Some(v) = flat.iter().find(|v| !v.is_finite()) {
-        return Err(err(format!("{what}: {v} is not a finite number")));
-    }
-    Ok(flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+    simb::ball_pairs(flat, balls, what).map_err(err)
 }
 
-/// A random SimB table as the paper draws it; `velocity` is the paper's random strike of ball
-/// `cue`.
-#[derive(Serialize)]
-struct SimbScene {
-    balls: usize,
-    seed: u32,
-    width: u32,
-    height: u32,
-    radius: Vec<f32>,
-    positions: Vec<[f32; 2]>,
-    cue: usize,
-    velocity: [f32; 2],
-    colours: Vec<[f32; 3]>,
-    speeds: Vec<f32>,
-    max_speed: f32,
-}
-
+/// A random SimB table as the paper draws it (`data::simb::TableScene`).
 #[wasm_bindgen(js_name = simbScene)]
 pub fn simb_scene(balls: usize, seed: u32) -> Result<JsValue, JsValue> {
-    let cfg = simb_cfg(balls, 1)?;
-    let (positions, vel) = simb::initial_state(&cfg, seed as u64).map_err(err)?;
-    let cue = simb::struck_ball(&vel);
-    to_js(&SimbScene {
-        balls,
-        seed,
-        width: cfg.width,
-        height: cfg.height,
-        radius: cfg.radius.clone(),
-        positions,
-        cue,
-        velocity: vel[cue],
-        colours: (0..balls).map(ball_colour).collect(),
-        speeds: cfg.speeds.clone(),
-        max_speed: cfg.max_speed(),
-    })
+    to_js(&table_scene(&simb_cfg(balls, 1)?, seed as u64).map_err(err)?)
 }
 
 /// Simulates `frames` frames (frame 0 = the start) from flat positions and velocities; returns
@@ -176,14 +135,7 @@ pub fn simb_simulate(
     let p = pairs(positions, balls, "positions")?;
     let v = pairs(velocities, balls, "velocities")?;
     let video = simb::simulate(&cfg, &p, &v).map_err(err)?;
-    let flat: Vec<f32> = video
-        .positions
-        .iter()
-        .flatten()
-        .flatten()
-        .copied()
-        .collect();
-    Ok(Float32Array::from(flat.as_slice()))
+    Ok(Float32Array::from(video.flat_positions().as_slice()))
 }
 
 /// The model's view of one state: the 64x64 frame as RGBA bytes (for an `ImageData`).
@@ -220,57 +172,16 @@ fn phyre_action(x: f32, y: f32, r: f32) -> Result<Action, JsValue> {
     Ok(Action::new(x, y, r))
 }
 
-#[derive(Serialize)]
-struct TemplateInfo<'a> {
-    id: &'a str,
-    description: &'a str,
-    tasks: Vec<&'a str>,
-}
-
-#[derive(Serialize)]
-struct TaskList<'a> {
-    templates: Vec<TemplateInfo<'a>>,
-    size: usize,
-}
-
 /// Every ball-tier task, by template.
 #[wasm_bindgen(js_name = phyreTasks)]
 pub fn phyre_tasks() -> Result<JsValue, JsValue> {
-    let set = phyre::load_tasks().map_err(err)?;
-    let templates = set
-        .templates
-        .iter()
-        .map(|t| TemplateInfo {
-            id: &t.id,
-            description: &t.description,
-            tasks: set
-                .template_tasks(&t.id)
-                .map(|x| x.task_id.as_str())
-                .collect(),
-        })
-        .collect();
-    to_js(&TaskList {
-        templates,
-        size: phyre::SCENE_SIZE,
-    })
+    to_js(&catalogue(phyre::load_tasks().map_err(err)?))
 }
 
-#[derive(Serialize)]
-struct SceneView {
-    #[serde(flatten)]
-    task: &'static PhyreTask,
-    size: usize,
-    red: phyre::Color,
-}
-
-/// One task for drawing: its bodies (shapes in body coordinates) and goal.
+/// One task for drawing (`data::phyre::SceneView`).
 #[wasm_bindgen(js_name = phyreScene)]
 pub fn phyre_scene(task_id: &str) -> Result<JsValue, JsValue> {
-    to_js(&SceneView {
-        task: phyre_task(task_id)?,
-        size: phyre::SCENE_SIZE,
-        red: phyre::Color::Red,
-    })
+    to_js(&SceneView::of(phyre_task(task_id)?))
 }
 
 /// A task's initial scene as PHYRE draws it (256x256, upright), RGBA bytes for an `ImageData`.
@@ -283,41 +194,14 @@ pub fn phyre_thumbnail(task_id: &str) -> Result<Uint8ClampedArray, JsValue> {
     ))
 }
 
-#[derive(Serialize)]
-struct Placement {
-    valid: bool,
-    ball: Option<UserBall>,
-    reason: Option<String>,
-}
-
 /// Where an action (`x`, `y`, `r` in [0, 1]) puts the red ball, or why it cannot go there.
 #[wasm_bindgen(js_name = phyreBall)]
 pub fn phyre_ball(task_id: &str, x: f32, y: f32, r: f32) -> Result<JsValue, JsValue> {
     let t = phyre_task(task_id)?;
-    let placed = phyre::place_ball(t, phyre_action(x, y, r)?).map_err(err)?;
-    to_js(&Placement {
-        valid: placed.is_ok(),
-        ball: placed.ok(),
-        reason: placed.err().map(|i| i.to_string()),
-    })
+    to_js(&placement(t, phyre_action(x, y, r)?).map_err(err)?)
 }
 
-#[derive(Default, Serialize)]
-struct SimulationView {
-    status: String,
-    reason: Option<String>,
-    ball: Option<UserBall>,
-    steps: usize,
-    stride: usize,
-    /// `[x, y, angle]` per body, one frame per `stride` steps (frame 0: after one step).
-    frames: Vec<Vec<f64>>,
-    /// Body index of each RPIN object.
-    objects: Vec<usize>,
-    /// RPIN's boxes `[x1, y1, x2, y2]` per object in scene pixels at 1 fps.
-    boxes: Vec<Vec<[f32; 4]>>,
-}
-
-/// Simulates an action, recording a frame every `stride` steps (`stride` divides 60).
+/// Simulates an action, recording a frame every `stride` steps (`data::phyre::Rollout`).
 #[wasm_bindgen(js_name = phyreSimulate)]
 pub fn phyre_simulate(
     task_id: &str,
@@ -327,43 +211,7 @@ pub fn phyre_simulate(
     stride: usize,
 ) -> Result<JsValue, JsValue> {
     let t = phyre_task(task_id)?;
-    let a = phyre_action(x, y, r)?;
-    if stride == 0 || 60 % stride != 0 {
-        return Err(err(format!("stride must divide 60, got {stride}")));
-    }
-    if let Err(i) = phyre::place_ball(t, a).map_err(err)? {
-        return to_js(&SimulationView {
-            status: phyre::Status::InvalidInput.to_string(),
-            reason: Some(i.to_string()),
-            stride,
-            ..Default::default()
-        });
-    }
-    let out = phyre::simulate(t, Some(a), stride, true).map_err(err)?;
-    let (mut objects, mut boxes) = (Vec::new(), Vec::new());
-    for k in (0..out.frames.len()).step_by(60 / stride) {
-        let objs = rpin_objects(&out.posed_bodies(t, k).map_err(err)?);
-        objects = objs.iter().map(|o| o.body_index).collect();
-        boxes.push(
-            objs.iter()
-                .map(|o| model_box_to_scene(o.box_xyxy))
-                .collect(),
-        );
-    }
-    to_js(&SimulationView {
-        status: out.status.to_string(),
-        reason: None,
-        ball: out.user_ball,
-        steps: out.steps_simulated,
-        stride,
-        frames: out
-            .frames
-            .iter()
-            .map(|f| f.bodies.iter().flat_map(|b| [b.x, b.y, b.angle]).collect())
-            .collect(),
-        objects,
-        boxes,
-    })
+    to_js(&rollout(t, phyre_action(x, y, r)?, stride).map_err(err)?)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -437,14 +285,12 @@ async fn host<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, JsValue> {
     }
 }
 
-/// A PHYRE prediction, less its boxes and masks (`Float32Array`s set beside).
-#[derive(Serialize)]
-struct PhyrePrediction {
-    /// The success probability, or NaN without a classifier.
-    score: f32,
-    objects: usize,
-    /// Side of each object's predicted mask (0: the model predicts none).
-    mask_size: usize,
+impl Model {
+    fn on(model: Rpin, backend: &'static str) -> Self {
+        Model {
+            inner: Rc::new(Inner { model, backend }),
+        }
+    }
 }
 
 #[wasm_bindgen]
@@ -453,13 +299,7 @@ impl Model {
     /// accepts any) onto the CPU backend.
     #[wasm_bindgen(js_name = loadCpu)]
     pub fn load_cpu(bytes: &[u8], preset: &str) -> Result<Model, JsValue> {
-        let model = load(bytes, preset, &Device::flex())?;
-        Ok(Model {
-            inner: Rc::new(Inner {
-                model,
-                backend: "cpu",
-            }),
-        })
+        Ok(Model::on(load(bytes, preset, &Device::flex())?, "cpu"))
     }
 
     /// Loads the weights onto the WebGPU backend (the adapter is requested on first use).
@@ -468,13 +308,7 @@ impl Model {
         #[cfg(feature = "webgpu")]
         {
             let device = webgpu_device().await?;
-            let model = load(&bytes, &preset, &device)?;
-            Ok(Model {
-                inner: Rc::new(Inner {
-                    model,
-                    backend: "webgpu",
-                }),
-            })
+            Ok(Model::on(load(&bytes, &preset, &device)?, "webgpu"))
         }
         #[cfg(not(feature = "webgpu"))]
         {
@@ -526,31 +360,22 @@ impl Model {
         let queued = phyre_forward(&inner.model, task_id, x, y, r, steps);
         wasm_bindgen_futures::future_to_promise(async move {
             let (out, objects) = queued?;
-            let boxes = crate::data::unpad_objects(&host(out.boxes).await?, steps, objects, 4);
-            let boxes: Vec<f32> = boxes
-                .chunks_exact(4)
-                .flat_map(|b| predicted_box_to_scene([b[0], b[1], b[2], b[3]]))
-                .collect();
+            let boxes = host(out.boxes).await?;
+            let masks = match out.masks {
+                Some(m) => Some(host(m).await?),
+                None => None,
+            };
             let score = match out.score {
-                Some(s) => host(s).await?.first().copied().unwrap_or(f32::NAN),
-                None => f32::NAN,
+                Some(s) => host(s).await?.first().copied(),
+                None => None,
             };
             let mask_size = inner.model.cfg.mask_size;
-            let masks = match out.masks {
-                Some(m) => {
-                    let per = mask_size * mask_size;
-                    crate::data::unpad_objects(&host(m).await?, steps, objects, per)
-                }
-                None => Vec::new(),
-            };
             drop(inner);
-            let result = to_js(&PhyrePrediction {
-                score,
-                objects,
-                mask_size,
-            })?;
-            js_sys::Reflect::set(&result, &"boxes".into(), &Float32Array::from(&boxes[..]))?;
-            js_sys::Reflect::set(&result, &"masks".into(), &Float32Array::from(&masks[..]))?;
+            let p =
+                ScenePrediction::new(&boxes, masks.as_deref(), score, steps, objects, mask_size);
+            let result = to_js(&p)?;
+            js_sys::Reflect::set(&result, &"boxes".into(), &Float32Array::from(&p.boxes[..]))?;
+            js_sys::Reflect::set(&result, &"masks".into(), &Float32Array::from(&p.masks[..]))?;
             Ok(result)
         })
     }
@@ -570,18 +395,7 @@ fn simb_forward(
         .check_simb_input(cfg.width as usize, cfg.height as usize)
         .map_err(err)?;
     check_steps(steps)?;
-    if history.len() != k * balls * 2 {
-        return Err(err(format!(
-            "history has {} numbers, expected {k} frames x {balls} balls x 2 = {}",
-            history.len(),
-            k * balls * 2
-        )));
-    }
-    let states = history
-        .chunks_exact(2 * balls)
-        .enumerate()
-        .map(|(t, s)| pairs(s, balls, &format!("history frame {t}")))
-        .collect::<Result<Vec<_>, _>>()?;
+    let states = crate::data::simb::flat_history(history, k, balls).map_err(err)?;
     let batch = crate::data::simb::history_batch(&cfg, states, &model.device()).map_err(err)?;
     let out = model.forward(&batch, steps, false, None).map_err(err)?;
     Ok((out.boxes, cfg))
@@ -618,12 +432,7 @@ impl PhyreSolver {
     /// `model`'s success classifier.
     #[wasm_bindgen(constructor)]
     pub fn new(model: &Model, task_id: &str, candidates: usize) -> Result<PhyreSolver, JsValue> {
-        if !model.inner.model.cfg.has_classifier() {
-            return Err(err(format!(
-                "the '{}' model has no success classifier",
-                model.inner.model.cfg.name
-            )));
-        }
+        model.inner.model.cfg.check_classifier().map_err(err)?;
         let solver = TaskSolver::new(phyre_task(task_id)?, candidates).map_err(err)?;
         Ok(PhyreSolver {
             model: model.inner.clone(),
@@ -634,13 +443,7 @@ impl PhyreSolver {
     /// The candidates, flat `[x, y, r, ball x, ball y, ball radius]` (the action in [0, 1], the
     /// ball in scene pixels).
     pub fn candidates(&self) -> Float32Array {
-        let flat: Vec<f32> = self
-            .solver
-            .candidates()
-            .iter()
-            .flat_map(|(a, b)| [a.x, a.y, a.r, b.x as f32, b.y as f32, b.radius as f32])
-            .collect();
-        Float32Array::from(flat.as_slice())
+        Float32Array::from(self.solver.candidate_rows().as_slice())
     }
 
     /// Scores the next `batch` candidates; returns every score so far, in candidate order.
@@ -659,6 +462,82 @@ impl PhyreSolver {
             Some(a) => to_js::<Attempt>(&a),
             None => Ok(JsValue::UNDEFINED),
         }
+    }
+}
+
+/// "Plan a shot with the model" on one table, a batch of candidate strikes at a time: the
+/// library's planner ([`ShotPlanner`]). Goals are [`ShotGoal`]s as plain objects.
+#[wasm_bindgen]
+pub struct SimbPlanner {
+    model: Rc<Inner>,
+    planner: ShotPlanner,
+    balls: usize,
+}
+
+#[wasm_bindgen]
+impl SimbPlanner {
+    /// The 60 candidate strikes of ball `cue` on the table at flat `positions`.
+    #[wasm_bindgen(constructor)]
+    pub fn new(model: &Model, positions: &[f32], cue: usize) -> Result<SimbPlanner, JsValue> {
+        let balls = positions.len() / 2;
+        let cfg = simb_cfg(balls, 1)?;
+        let m = &model.inner.model;
+        m.cfg
+            .check_simb_input(cfg.width as usize, cfg.height as usize)
+            .map_err(err)?;
+        let start = pairs(positions, balls, "positions")?;
+        Ok(SimbPlanner {
+            model: model.inner.clone(),
+            planner: ShotPlanner::new(&cfg, &start, cue).map_err(err)?,
+            balls,
+        })
+    }
+
+    /// The candidate strikes, flat `[vx, vy]` each (px/frame).
+    pub fn strikes(&self) -> Float32Array {
+        Float32Array::from(self.planner.strikes().as_flattened())
+    }
+
+    /// Predicts the next `batch` candidates' rollouts; returns how many are predicted.
+    #[wasm_bindgen(js_name = predictNext)]
+    pub fn predict_next(&mut self, batch: usize) -> Result<usize, JsValue> {
+        let m = &self.model.model;
+        self.planner
+            .predict_next(m, batch, &m.device())
+            .map_err(err)
+    }
+
+    /// Each predicted candidate's cost for `goal` by its predicted rollout, lower is better.
+    pub fn costs(&self, goal: JsValue) -> Result<Float32Array, JsValue> {
+        let goal = self.goal(goal)?;
+        let costs: Vec<f32> = self
+            .planner
+            .costs(&goal)
+            .iter()
+            .map(|&c| c as f32)
+            .collect();
+        Ok(Float32Array::from(costs.as_slice()))
+    }
+
+    /// The best predicted candidate executed in the simulator: `{candidate, strike, measure,
+    /// success}`, or `undefined` before any is predicted.
+    pub fn best(&self, goal: JsValue) -> Result<JsValue, JsValue> {
+        let goal = self.goal(goal)?;
+        match self
+            .planner
+            .best(&goal)
+            .and_then(|i| self.planner.outcome(i, &goal))
+        {
+            Some(o) => to_js(&o),
+            None => Ok(JsValue::UNDEFINED),
+        }
+    }
+
+    fn goal(&self, goal: JsValue) -> Result<ShotGoal, JsValue> {
+        let goal: ShotGoal = serde_wasm_bindgen::from_value(goal)
+            .map_err(|e| err(format!("not a planning goal: {e}")))?;
+        goal.check(self.balls).map_err(err)?;
+        Ok(goal)
     }
 }
 

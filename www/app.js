@@ -33,6 +33,8 @@ const state = (window.rpinState = {
   draws: { truth: 0, prediction: 0 },
   timings: {},
   webgpu: null,
+  plan: null, // the last planned shot: {goal, candidates, scored, chosen, success, measure, done, cancelled}
+  planTarget: null, // Target State's ring: {ball, step, at: [x, y] table px, px: {x, y} canvas px}
 });
 
 const S = {
@@ -169,6 +171,7 @@ async function newScene(balls, seed, v) {
   state.phase = "aim";
   $("balls").value = String(balls);
   buildLegend();
+  planScene();
   writeHash(false);
   requestPreview();
   redraw();
@@ -292,6 +295,191 @@ function resetShot() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Planning a shot with the model (paper Table 4): the worker's SimbPlanner predicts the rollout
+// of each of the 60 candidate strikes a batch at a time and ranks them for the goal; the best is
+// then played in the simulator.
+
+const PLAN_BATCH = 6;
+const PLAN_WITHIN = 50; // Hitting: frames for the other balls to be set moving
+const PLAN_PLAY_STEPS = 60; // rollout shown when the planned shot plays (covers frame 50)
+const TARGET_REACHED_PX = 4; // plan::TARGET_REACHED_PX: one ball diameter
+const PL = { goal: "hitting", ball: 1, step: 40, target: null, job: null, result: null, dragging: false };
+
+function planGoal() {
+  if (PL.goal === "hitting") return { kind: "hitting", within: PLAN_WITHIN };
+  return { kind: "target", at: [[PL.ball, PL.target]], step: PL.step };
+}
+
+/** A new table (or goal): the ball choices and a target ring beside the chosen ball. */
+function planScene() {
+  const sc = S.scene;
+  if (!sc) return;
+  const sel = $("plan-ball");
+  sel.textContent = "";
+  for (let b = 0; b < sc.balls; b++) {
+    if (b === sc.cue) continue;
+    const o = document.createElement("option");
+    o.value = String(b);
+    o.textContent = `ball ${b + 1}`;
+    sel.append(o);
+  }
+  if (PL.ball === sc.cue || PL.ball >= sc.balls) PL.ball = sc.cue === 0 ? 1 : 0;
+  sel.value = String(PL.ball);
+  placeTarget();
+  planCleared();
+}
+
+function placeTarget() {
+  const sc = S.scene;
+  const p = sc.positions[PL.ball];
+  // Towards the table's centre, where a strike can push it.
+  const dx = sc.width / 2 - p[0];
+  const dy = sc.height / 2 - p[1];
+  const d = Math.hypot(dx, dy) || 1;
+  const far = Math.min(12, d);
+  PL.target = clampTarget([p[0] + (dx / d) * far, p[1] + (dy / d) * far]);
+}
+
+function clampTarget([x, y]) {
+  const sc = S.scene;
+  const r = sc.radius[PL.ball];
+  return [Math.min(sc.width - r, Math.max(r, x)), Math.min(sc.height - r, Math.max(r, y))];
+}
+
+function planCleared() {
+  PL.result = null;
+  $("plan-legend").hidden = true;
+  if (!PL.job) $("plan-status").textContent = "";
+  $("plan-target").hidden = PL.goal !== "target";
+  updateTargetState();
+  redraw();
+}
+
+function updateTargetState() {
+  const sc = S.scene;
+  if (!sc || PL.goal !== "target" || !PL.target) {
+    state.planTarget = null;
+    return;
+  }
+  const rect = $("table").getBoundingClientRect();
+  const [x, y] = PL.target;
+  state.planTarget = { ball: PL.ball, step: PL.step, at: [x, y], px: { x: (x / sc.width) * rect.width, y: (y / sc.height) * rect.height } };
+}
+
+function planVerdict(best, goal, costs) {
+  const strike = `strike ${best.candidate + 1} of ${costs.length} (${Math.hypot(...best.strike).toFixed(0)} px/frame at ${angleDeg(best.strike)}°)`;
+  if (goal.kind === "hitting") {
+    return best.success
+      ? `The model's best ${strike} set every other ball moving within ${goal.within} frames in the simulator: success.`
+      : `The model's best ${strike} left a ball still (it moved ${best.measure.toFixed(1)} px) within ${goal.within} frames in the simulator: failure.`;
+  }
+  const said = `the model predicted ${costs[best.candidate].toFixed(1)} px`;
+  const how = `ball ${PL.ball + 1} came within ${best.measure.toFixed(1)} px of the target near frame ${goal.step} (${said})`;
+  return best.success ? `With the model's best ${strike}, ${how}: success (within ${TARGET_REACHED_PX} px).` : `With the model's best ${strike}, ${how}: missed (more than ${TARGET_REACHED_PX} px).`;
+}
+
+async function planShot() {
+  if (!S.scene || PL.job || engine.dead) return;
+  backToAim();
+  const scene = S.scene;
+  const goal = planGoal();
+  const job = (PL.job = { cancelled: false });
+  const st = (state.plan = { goal, candidates: 0, scored: 0, chosen: null, success: null, measure: null, done: false, cancelled: false, ms: 0 });
+  const bar = $("plan-progress");
+  const status = $("plan-status");
+  $("plan").disabled = true;
+  $("plan-cancel").hidden = false;
+  bar.hidden = false;
+  bar.value = 0;
+  PL.result = null;
+  const t0 = performance.now();
+  try {
+    const strikes = await engine.call("simbPlanStart", { positions: flatPositions(scene), cue: scene.cue });
+    st.candidates = strikes.length / 2;
+    bar.max = st.candidates;
+    while (st.scored < st.candidates) {
+      if (job.cancelled || scene !== S.scene) {
+        st.cancelled = true;
+        status.textContent = `Cancelled after ${st.scored} of ${st.candidates} strikes.`;
+        return;
+      }
+      status.textContent = `Predicting the rollouts of the candidate strikes: ${st.scored} of ${st.candidates}…`;
+      st.scored = await engine.call("simbPlanPredict", { batch: PLAN_BATCH });
+      bar.value = st.scored;
+    }
+    const { costs, best } = await engine.call("simbPlanRank", { goal });
+    st.ms = performance.now() - t0;
+    if (scene !== S.scene || !best) return;
+    PL.result = { scene, strikes, costs, chosen: best.candidate };
+    st.costs = Array.from(costs);
+    st.chosen = { candidate: best.candidate, strike: best.strike };
+    st.success = best.success;
+    st.measure = best.measure;
+    $("plan-legend").hidden = false;
+    if (S.steps < PLAN_PLAY_STEPS) {
+      S.steps = PLAN_PLAY_STEPS;
+      $("steps").value = String(PLAN_PLAY_STEPS);
+    }
+    S.aim = [...best.strike];
+    await fire();
+    status.textContent = `${planVerdict(best, goal, costs)} Scored in ${(st.ms / 1000).toFixed(1)} s.`;
+    st.done = true;
+  } catch (e) {
+    showError(e);
+  } finally {
+    PL.job = null;
+    bar.hidden = true;
+    $("plan").disabled = false;
+    $("plan-cancel").hidden = true;
+  }
+}
+
+$("plan").onclick = () => planShot().catch(showError);
+$("plan-cancel").onclick = () => {
+  if (PL.job) PL.job.cancelled = true;
+};
+$("plan-goal").onchange = () => {
+  PL.goal = $("plan-goal").value;
+  planCleared();
+};
+$("plan-ball").onchange = () => {
+  PL.ball = Number($("plan-ball").value);
+  placeTarget();
+  planCleared();
+};
+$("plan-step").onchange = () => {
+  const v = Math.round(Number($("plan-step").value));
+  PL.step = Number.isFinite(v) ? Math.min(50, Math.max(10, v)) : 40;
+  $("plan-step").value = String(PL.step);
+  planCleared();
+};
+
+/** The plan's overlay: the candidate strikes by score, and Target State's ring. */
+function drawPlan(ctx, sc, s, col) {
+  const p = PL.result;
+  if (p && p.scene === sc) {
+    // Faded once the balls move away from where the strikes start.
+    ctx.globalAlpha = state.phase === "shot" && S.frame > 0 ? 0.35 : 1;
+    D.strikeArrows(ctx, sc.positions[sc.cue], p.strikes, p.costs, p.chosen, s);
+    ctx.globalAlpha = 1;
+  }
+  if (PL.goal === "target" && PL.target) {
+    D.ghost(ctx, PL.target[0], PL.target[1], sc.radius[PL.ball], s, col(PL.ball), String(PL.ball + 1));
+    ctx.save();
+    ctx.fillStyle = "rgba(255,255,255,0.8)";
+    ctx.font = `${Math.max(10, s * 2.2)}px system-ui, sans-serif`;
+    ctx.textBaseline = "bottom";
+    ctx.fillText(`frame ${PL.step}`, (PL.target[0] + sc.radius[PL.ball] + 0.5) * s, (PL.target[1] - sc.radius[PL.ball]) * s);
+    ctx.restore();
+  }
+}
+
+function onTarget(pt) {
+  if (PL.goal !== "target" || !PL.target || PL.job) return false;
+  return Math.hypot(pt[0] - PL.target[0], pt[1] - PL.target[1]) <= S.scene.radius[PL.ball] + 2.5;
+}
+
+// ---------------------------------------------------------------------------------------------
 // Playback.
 
 let lastTick = 0;
@@ -356,6 +544,7 @@ function drawTable() {
   const col = (k) => D.ballCss(sc, k, S.modelColours);
   const r = sc.radius;
   const scrub = $("scrub");
+  drawPlan(ctx, sc, s, col);
   if (S.shot && state.phase === "shot") {
     const { truth, prediction, k } = S.shot;
     const f = S.frame;
@@ -395,6 +584,7 @@ function drawTable() {
     D.errorChart($("errors"), null, 0, 0);
   }
   updateCuePx();
+  updateTargetState();
 }
 
 function updateCuePx() {
@@ -477,6 +667,10 @@ canvas.addEventListener("pointerdown", (ev) => {
   ev.preventDefault();
   canvas.focus({ preventScroll: true });
   canvas.setPointerCapture(ev.pointerId);
+  if (onTarget(tablePoint(ev))) {
+    PL.dragging = true;
+    return;
+  }
   backToAim();
   S.dragging = true;
   S.pull = tablePoint(ev);
@@ -486,6 +680,12 @@ canvas.addEventListener("pointerdown", (ev) => {
   redraw();
 });
 canvas.addEventListener("pointermove", (ev) => {
+  if (PL.dragging) {
+    PL.target = clampTarget(tablePoint(ev));
+    PL.result = null;
+    redraw();
+    return;
+  }
   if (!S.dragging) return;
   S.pull = tablePoint(ev);
   aimFromPull(S.pull);
@@ -493,6 +693,12 @@ canvas.addEventListener("pointermove", (ev) => {
   redraw();
 });
 canvas.addEventListener("pointerup", (ev) => {
+  if (PL.dragging) {
+    PL.dragging = false;
+    if (canvas.hasPointerCapture(ev.pointerId)) canvas.releasePointerCapture(ev.pointerId);
+    planCleared();
+    return;
+  }
   if (!S.dragging) return;
   S.dragging = false;
   S.pull = null;
@@ -502,6 +708,7 @@ canvas.addEventListener("pointerup", (ev) => {
 });
 canvas.addEventListener("pointercancel", () => {
   S.dragging = false;
+  PL.dragging = false;
   S.pull = null;
   redraw();
 });

@@ -188,6 +188,62 @@ export function aim(ctx, cue, v, maxSpeed, pull, s, dragging) {
   ctx.restore();
 }
 
+// Viridis (readable with every common colour-vision deficiency), 0 -> dark purple, 1 -> yellow.
+const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
+export function heatColor(v) {
+  const x = Math.min(1, Math.max(0, v)) * (VIRIDIS.length - 1);
+  const i = Math.min(VIRIDIS.length - 2, Math.floor(x));
+  const t = x - i;
+  const c = VIRIDIS[i].map((a, k) => Math.round(a + (VIRIDIS[i + 1][k] - a) * t));
+  return `rgb(${c.join(",")})`;
+}
+
+/**
+ * Candidate strikes as arrows from the cue ball, length by speed, coloured by the model's cost
+ * (lowest = best = yellow); the chosen one drawn thicker and outlined.
+ */
+export function strikeArrows(ctx, cue, strikes, costs, chosen, s) {
+  const n = costs.length;
+  let lo = Infinity;
+  let hi = -Infinity;
+  for (const c of costs) {
+    lo = Math.min(lo, c);
+    hi = Math.max(hi, c);
+  }
+  const span = hi - lo || 1;
+  ctx.save();
+  ctx.lineCap = "round";
+  const arrow = (j, width) => {
+    const vx = strikes[2 * j];
+    const vy = strikes[2 * j + 1];
+    const sp = Math.hypot(vx, vy) || 1;
+    const [ux, uy] = [vx / sp, vy / sp];
+    const x1 = cue[0] + ux * (3 + sp * 2.2);
+    const y1 = cue[1] + uy * (3 + sp * 2.2);
+    ctx.lineWidth = width;
+    ctx.beginPath();
+    ctx.moveTo((cue[0] + ux * 2.5) * s, (cue[1] + uy * 2.5) * s);
+    ctx.lineTo(x1 * s, y1 * s);
+    ctx.stroke();
+    ctx.beginPath();
+    ctx.arc(x1 * s, y1 * s, width * 0.9, 0, Math.PI * 2);
+    ctx.fill();
+  };
+  // Worst first, so the best lie on top.
+  const order = [...Array(n).keys()].sort((a, b) => costs[b] - costs[a]);
+  for (const j of order) {
+    ctx.strokeStyle = ctx.fillStyle = heatColor(1 - (costs[j] - lo) / span);
+    arrow(j, Math.max(1, s * 0.22));
+  }
+  if (chosen !== null && chosen < n) {
+    ctx.strokeStyle = ctx.fillStyle = "#ffffff";
+    arrow(chosen, Math.max(2.5, s * 0.6));
+    ctx.strokeStyle = ctx.fillStyle = heatColor(1);
+    arrow(chosen, Math.max(1.5, s * 0.35));
+  }
+  ctx.restore();
+}
+
 /** Per-step error bars (pixels), the current step highlighted. */
 export function errorChart(canvas, errors, current, k) {
   const { ctx, w, h } = fit(canvas);

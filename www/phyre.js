@@ -1,6 +1,6 @@
 // The PHYRE tab: task browser, place the red ball, simulate, compare RPIN's predicted boxes with
 // the simulator's, and the success verdict. Compute runs in the worker (see worker.js).
-import { fit, onNextFrame, saveClip } from "./draw.js";
+import { fit, heatColor, onNextFrame, saveClip } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const SIZE = 256;
@@ -10,16 +10,6 @@ const STEPS = 10; // RPIN's PHYRE rollout: 10 frames at 1 fps
 const SOLVE_CANDIDATES = 300; // the first valid ones of PHYRE's default action set
 const SOLVE_BATCH = 20;
 const SOLVE_ATTEMPTS = 100; // AUCCESS counts up to 100 attempts
-
-// Viridis (readable with every common colour-vision deficiency), 0 -> dark purple, 1 -> yellow.
-const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
-function heatColor(v) {
-  const x = Math.min(1, Math.max(0, v)) * (VIRIDIS.length - 1);
-  const i = Math.min(VIRIDIS.length - 2, Math.floor(x));
-  const t = x - i;
-  const c = VIRIDIS[i].map((a, k) => Math.round(a + (VIRIDIS[i + 1][k] - a) * t));
-  return `rgb(${c.join(",")})`;
-}
 
 /**
  * ctx: {engine, state, showError, showNotice, onHash(withRun), buildInfo(), params}

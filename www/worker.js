@@ -285,7 +285,28 @@ function phyreSolveScore({ batch }) {
   return [scores, [scores.buffer]];
 }
 
+// Planning a billiard shot: the CPU model scores the candidate strikes a batch at a time.
+let planner = null;
+function simbPlanStart({ positions, cue }) {
+  if (!models.cpu) throw new Error("no SimB model is loaded");
+  if (planner) planner.free();
+  planner = null;
+  planner = new wasm.SimbPlanner(models.cpu, Float32Array.from(positions), cue);
+  const s = planner.strikes();
+  return [s, [s.buffer]];
+}
+function planning() {
+  if (!planner) throw new Error("no shot is being planned");
+  return planner;
+}
+
 const OPS = {
+  simbPlanStart,
+  simbPlanPredict: ({ batch }) => planning().predictNext(batch),
+  simbPlanRank: ({ goal }) => {
+    const costs = planning().costs(goal);
+    return [{ costs, best: planning().best(goal) ?? null }, [costs.buffer]];
+  },
   phyreSolveStart,
   phyreSolveScore,
   phyreSolveAttempt: ({ attempts }) => solving().attemptNext(attempts) ?? null,

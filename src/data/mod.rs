@@ -1,7 +1,6 @@
 //! Training and evaluation samples built from the sandbox: rendered frames, input boxes and
 //! targets in the layout the model takes.
 
-#[cfg(feature = "native")]
 pub mod phyre;
 pub mod simb;
 

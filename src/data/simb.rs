@@ -2,8 +2,10 @@
 //! then T target boxes in normalised (xc, yc, w, h), with the official flip augmentation.
 
 use super::HostBatch;
-use crate::render::{render_simb_f32, simb_boxes};
-use crate::sim::simb::{generate, video_seed, SimbConfig, SimbVideo};
+use crate::render::{ball_colour, render_simb_f32, simb_boxes};
+use crate::sim::simb::{
+    ball_pairs, generate, initial_state, struck_ball, video_seed, SimbConfig, SimbVideo,
+};
 use crate::sim::SimError;
 use serde::{Deserialize, Serialize};
 
@@ -201,6 +203,21 @@ pub fn fill_batch(
     b
 }
 
+/// `k` flat states of `balls` balls back to back, as states.
+pub fn flat_history(flat: &[f32], k: usize, balls: usize) -> Result<Vec<Vec<[f32; 2]>>, SimError> {
+    if flat.len() != k * balls * 2 {
+        return Err(SimError::ShapeMismatch(format!(
+            "history has {} numbers, expected {k} frames x {balls} balls x 2 = {}",
+            flat.len(),
+            k * balls * 2
+        )));
+    }
+    flat.chunks_exact(2 * balls)
+        .enumerate()
+        .map(|(t, s)| ball_pairs(s, balls, &format!("history frame {t}")))
+        .collect()
+}
+
 /// The model's inputs for one history of `k` SimB states (ball positions in pixels), batch 1:
 /// the rendered frames and boxes, as [`fill_batch`] builds a window's.
 pub fn history_batch(
@@ -240,4 +257,40 @@ pub fn box_centres_px(boxes: &[f32], cfg: &SimbConfig) -> Vec<f32> {
         .chunks_exact(4)
         .flat_map(|b| norm_centre_to_px([b[0], b[1], b[2], b[3]], w, h))
         .collect()
+}
+
+/// A random table as the paper draws it, for the page: `velocity` is the paper's random strike
+/// of ball `cue`; `speeds` and `max_speed` bound the strikes a visitor may make.
+#[derive(Debug, Serialize)]
+pub struct TableScene {
+    pub balls: usize,
+    pub seed: u64,
+    pub width: u32,
+    pub height: u32,
+    pub radius: Vec<f32>,
+    pub positions: Vec<[f32; 2]>,
+    pub cue: usize,
+    pub velocity: [f32; 2],
+    pub colours: Vec<[f32; 3]>,
+    pub speeds: Vec<f32>,
+    pub max_speed: f32,
+}
+
+pub fn table_scene(cfg: &SimbConfig, seed: u64) -> Result<TableScene, SimError> {
+    let (positions, vel) = initial_state(cfg, seed)?;
+    let cue = struck_ball(&vel);
+    let balls = cfg.radius.len();
+    Ok(TableScene {
+        balls,
+        seed,
+        width: cfg.width,
+        height: cfg.height,
+        radius: cfg.radius.clone(),
+        positions,
+        cue,
+        velocity: vel[cue],
+        colours: (0..balls).map(ball_colour).collect(),
+        speeds: cfg.speeds.clone(),
+        max_speed: cfg.max_speed(),
+    })
 }

@@ -256,6 +256,17 @@ impl RpinConfig {
         !self.seq_picked_states.is_empty()
     }
 
+    /// An error naming the model unless it has a success classifier.
+    pub fn check_classifier(&self) -> Result<(), String> {
+        match self.has_classifier() {
+            true => Ok(()),
+            false => Err(format!(
+                "the '{}' model has no success classifier",
+                self.name
+            )),
+        }
+    }
+
     /// Fewest rollout steps the classifier needs (it reads the state buffer at the picked indices).
     pub fn min_rollouts_for_classifier(&self) -> usize {
         self.seq_picked_states

@@ -190,6 +190,30 @@ pub struct SimbVideo {
     pub velocities: Vec<Vec<[f32; 2]>>,
 }
 
+impl SimbVideo {
+    /// The positions as one flat `[x0, y0, x1, y1, ...]` run, frame after frame.
+    pub fn flat_positions(&self) -> Vec<f32> {
+        self.positions.iter().flatten().flatten().copied().collect()
+    }
+}
+
+/// `[x, y]` pairs of a flat state `[x0, y0, x1, y1, ...]` of `balls` balls, all finite.
+pub fn ball_pairs(flat: &[f32], balls: usize, what: &str) -> Result<Vec<[f32; 2]>, SimError> {
+    if flat.len() != 2 * balls {
+        return Err(SimError::ShapeMismatch(format!(
+            "{what}: {} numbers for {balls} balls, expected {}",
+            flat.len(),
+            2 * balls
+        )));
+    }
+    if let Some(v) = flat.iter().find(|v| !v.is_finite()) {
+        return Err(SimError::NonFinite(format!(
+            "{what}: {v} is not a finite number"
+        )));
+    }
+    Ok(flat.chunks_exact(2).map(|c| [c[0], c[1]]).collect())
+}
+
 /// Seed of video `index` of a dataset generated from `seed` (SplitMix64 mixing).
 pub fn video_seed(seed: u64, index: u64) -> u64 {
     use crate::hash::splitmix64;

@@ -413,6 +413,51 @@ async function run(name, flags, { expectBackend, benchN }) {
     await page.waitForFunction(() => window.rpinState.phase === "aim", null, { timeout: 5000 });
     log("ok keyboard: R resets");
 
+    // Planning a shot with the model: Hitting by a click, Target State with the ring dragged and
+    // the goal chosen and the plan started from the keyboard, then Cancel.
+    const planOf = async (kind) => {
+      await page.waitForFunction(() => window.rpinState.plan && (window.rpinState.plan.done || window.rpinState.plan.cancelled || window.rpinState.error), null, { timeout: 240000 });
+      const p = await page.evaluate(() => window.rpinState.plan);
+      const text = (await page.textContent("#plan-status")).trim();
+      const argmin = p.costs ? p.costs.indexOf(Math.min(...p.costs)) : -1;
+      const played = await page.evaluate(() => window.rpinState.lastTruth && window.rpinState.lastTruth.aim);
+      check(p.done && p.goal.kind === kind && p.candidates === 60 && p.scored === 60 && p.chosen && p.chosen.candidate === argmin, `plan ${kind}: ${p.scored} strikes scored in ${(p.ms / 1000).toFixed(1)} s, the best-scored one (${p.chosen && p.chosen.candidate}) chosen`);
+      check(played && Math.abs(played[0] - p.chosen.strike[0]) < 1e-6 && Math.abs(played[1] - p.chosen.strike[1]) < 1e-6, `plan ${kind}: the chosen strike is played in the simulator`);
+      const consistent = kind === "hitting" ? p.success === p.measure > 0.5 : p.success === p.measure <= 4;
+      check(consistent && (p.success ? /success/ : /failure|missed/).test(text), `plan ${kind}: ${p.success ? "succeeded" : "failed"} (measure ${p.measure.toFixed(2)} px): "${text}"`);
+      return p;
+    };
+    await page.click("#plan");
+    await planOf("hitting");
+    await page.waitForTimeout(2500);
+    await page.screenshot({ path: join(out, `simb-plan-hitting-${name}.png`) });
+    await page.focus("#plan-goal");
+    await page.keyboard.press("ArrowDown");
+    await page.waitForFunction(() => window.rpinState.planTarget, null, { timeout: 5000 });
+    const ring = await page.evaluate(() => window.rpinState.planTarget);
+    const tb = await page.locator("#table").boundingBox();
+    await page.mouse.move(tb.x + ring.px.x, tb.y + ring.px.y);
+    await page.mouse.down();
+    for (let i = 1; i <= 8; i++) await page.mouse.move(tb.x + ring.px.x - (40 * i) / 8, tb.y + ring.px.y + (25 * i) / 8);
+    await page.mouse.up();
+    const moved = await page.evaluate(() => window.rpinState.planTarget);
+    const want = [ring.at[0] - (40 * 64) / tb.width, ring.at[1] + (25 * 64) / tb.height];
+    check(moved.at.every((v, i) => Math.abs(v - want[i]) < 0.5) && moved.ball === ring.ball, `plan target: the ring is dragged to (${moved.at.map((v) => v.toFixed(1))}) for ball ${moved.ball + 1} at frame ${moved.step}`);
+    await page.focus("#plan");
+    await page.keyboard.press("Enter");
+    const pt = await planOf("target");
+    check(JSON.stringify(pt.goal.at) === JSON.stringify([[moved.ball, moved.at]]) && pt.goal.step === moved.step, "plan target: the dragged ring is the goal");
+    await page.waitForTimeout(3000);
+    await page.screenshot({ path: join(out, `simb-plan-target-${name}.png`) });
+    await page.click("#plan");
+    await page.waitForFunction(() => window.rpinState.plan && !window.rpinState.plan.done && window.rpinState.plan.scored > 0, null, { timeout: 60000 });
+    await page.click("#plan-cancel");
+    await page.waitForFunction(() => window.rpinState.plan.cancelled, null, { timeout: 60000 });
+    check(/Cancelled/.test(await page.textContent("#plan-status")) && (await page.isEnabled("#plan")), "plan: Cancel stops it and says so");
+    await page.focus("#table");
+    await page.keyboard.press("r");
+    await page.waitForFunction(() => window.rpinState.phase === "aim", null, { timeout: 5000 });
+
     // More balls, and a phone-width layout.
     await page.selectOption("#balls", "6");
     await page.waitForFunction(() => window.rpinState.scene.balls === 6 && window.rpinState.lastPrediction && window.rpinState.lastPrediction.balls === 6, null, { timeout: 30000 });

@@ -7,19 +7,19 @@
 //! poses per second (about 1 KB). Images, boxes and masks are rendered from the poses when a
 //! batch is built, off the training thread.
 
-use std::io::{Read, Write};
-use std::path::Path;
-
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::HostBatch;
-use crate::render::phyre::{model_input, rpin_inputs, rpin_objects, MASK_SIZE, MODEL_SIZE};
+use crate::render::phyre::{
+    model_box_to_scene, model_input, predicted_box_to_scene, rpin_inputs, rpin_objects, MASK_SIZE,
+    MODEL_SIZE,
+};
 use crate::sim::phyre::{
     default_actions, load_tasks, place_ball, pose_bodies, scene_with_ball, simulate, Action,
-    BodyState, Frame, PhyreTask, Status, FPS,
+    BodyState, Color, Frame, PhyreTask, Status, TaskSet, UserBall, FPS, SCENE_SIZE,
 };
 use crate::sim::SimError;
 
@@ -98,8 +98,8 @@ pub fn fold0(setup: &str) -> Result<Fold, SimError> {
         ball_cross_template: Fold,
     }
     let bad = |e: serde_json::Error| SimError::BadTaskFile(format!("folds_fold0.json: {e}"));
-    let folds: Folds =
-        serde_json::from_str(include_str!("../../assets/phyre/folds_fold0.json")).map_err(bad)?;
+    let folds: Folds = serde_json::from_str(include_str!("../../../assets/phyre/folds_fold0.json"))
+        .map_err(bad)?;
     match setup {
         "ball_within_template" => Ok(folds.ball_within_template),
         "ball_cross_template" => Ok(folds.ball_cross_template),
@@ -210,185 +210,10 @@ pub fn task_samples(s: &GenSettings, task_index: usize) -> Result<Vec<PhyreSampl
     Ok(solved)
 }
 
-const MAGIC: &[u8; 8] = b"RPINPHY1";
-const END: u32 = u32::MAX;
-
-fn encode_block(task: usize, samples: &[PhyreSample]) -> Vec<u8> {
-    let mut p = Vec::new();
-    for x in samples {
-        for v in [x.action.x, x.action.y, x.action.r] {
-            p.extend(v.to_le_bytes());
-        }
-        p.push(x.solved as u8);
-        p.extend((x.frames.len() as u16).to_le_bytes());
-        p.extend((x.frames[0].len() as u16).to_le_bytes());
-        for f in &x.frames {
-            for b in f {
-                for v in b {
-                    p.extend(v.to_le_bytes());
-                }
-            }
-        }
-    }
-    let mut out = Vec::with_capacity(p.len() + 20);
-    out.extend((task as u32).to_le_bytes());
-    out.extend((samples.len() as u32).to_le_bytes());
-    out.extend((p.len() as u32).to_le_bytes());
-    out.extend(crate::hash::fnv1a64(&p).to_le_bytes());
-    out.extend(p);
-    out
-}
-
-fn decode_payload(task: usize, n: usize, p: &[u8]) -> Option<Vec<PhyreSample>> {
-    let mut r = crate::bytes::Reader::new(p);
-    let mut out = Vec::with_capacity(n);
-    for _ in 0..n {
-        let action = Action::new(r.f32()?, r.f32()?, r.f32()?);
-        let solved = r.take(1)?[0] != 0;
-        let (nf, nb) = (r.u16()? as usize, r.u16()? as usize);
-        let mut frames = Vec::with_capacity(nf);
-        for _ in 0..nf {
-            let mut f = Vec::with_capacity(nb);
-            for _ in 0..nb {
-                f.push([r.f32()?, r.f32()?, r.f32()?]);
-            }
-            frames.push(f);
-        }
-        out.push(PhyreSample {
-            task,
-            action,
-            solved,
-            frames,
-        });
-    }
-    (r.pos() == p.len()).then_some(out)
-}
-
-/// What a cache file holds: its settings, the complete task blocks, where the valid part ends,
-/// and whether generation finished.
-struct Parsed {
-    settings: Option<GenSettings>,
-    samples: Vec<PhyreSample>,
-    done_tasks: usize,
-    valid_len: usize,
-    complete: bool,
-}
-
-fn parse(bytes: &[u8]) -> Parsed {
-    let mut p = Parsed {
-        settings: None,
-        samples: Vec::new(),
-        done_tasks: 0,
-        valid_len: 0,
-        complete: false,
-    };
-    let mut r = crate::bytes::Reader::new(bytes);
-    if r.take(8) != Some(&MAGIC[..]) {
-        return p;
-    }
-    let Some(n) = r.u32() else { return p };
-    let Some(json) = r.take(n as usize) else {
-        return p;
-    };
-    let Ok(s) = serde_json::from_slice::<GenSettings>(json) else {
-        return p;
-    };
-    p.settings = Some(s);
-    p.valid_len = r.pos();
-    while let Some(task) = r.u32() {
-        if task == END {
-            p.complete = r.pos() == bytes.len();
-            if p.complete {
-                p.valid_len = r.pos();
-            }
-            break;
-        }
-        let (Some(n), Some(len), Some(sum)) = (r.u32(), r.u32(), r.u64()) else {
-            break;
-        };
-        let Some(payload) = r.take(len as usize) else {
-            break;
-        };
-        if crate::hash::fnv1a64(payload) != sum {
-            break;
-        }
-        let Some(samples) = decode_payload(task as usize, n as usize, payload) else {
-            break;
-        };
-        p.samples.extend(samples);
-        p.done_tasks += 1;
-        p.valid_len = r.pos();
-    }
-    p
-}
+#[cfg(feature = "native")]
+mod cache;
 
 impl PhyreSet {
-    /// Loads the cache at `path`, generating what is missing. A cache written with other
-    /// settings is regenerated; a truncated or corrupt one is cut back to its last intact task
-    /// and generation resumes from there. `progress(done, total)` is called after each task.
-    pub fn load_or_generate(
-        path: &Path,
-        s: &GenSettings,
-        mut progress: impl FnMut(usize, usize),
-    ) -> Result<Self, SimError> {
-        let io = |e: std::io::Error| SimError::BadArgument(format!("{}: {e}", path.display()));
-        let tasks = split_tasks(&s.setup, &s.split)?;
-        let tasks: Vec<usize> = if s.max_tasks > 0 {
-            tasks.into_iter().take(s.max_tasks).collect()
-        } else {
-            tasks
-        };
-        let mut bytes = Vec::new();
-        if path.exists() {
-            std::fs::File::open(path)
-                .and_then(|mut f| f.read_to_end(&mut bytes))
-                .map_err(io)?;
-        }
-        let mut parsed = parse(&bytes);
-        if parsed.settings.as_ref() != Some(s) {
-            let json = serde_json::to_vec(s).map_err(|e| SimError::BadArgument(e.to_string()))?;
-            bytes = MAGIC.to_vec();
-            bytes.extend((json.len() as u32).to_le_bytes());
-            bytes.extend(json);
-            std::fs::write(path, &bytes).map_err(io)?;
-            parsed = parse(&bytes);
-        } else if !parsed.complete && parsed.valid_len < bytes.len() {
-            let f = std::fs::OpenOptions::new()
-                .write(true)
-                .open(path)
-                .map_err(io)?;
-            f.set_len(parsed.valid_len as u64).map_err(io)?;
-        }
-        if !parsed.complete {
-            let mut f = std::fs::OpenOptions::new()
-                .append(true)
-                .open(path)
-                .map_err(io)?;
-            let start = parsed.done_tasks.min(tasks.len());
-            // A few tasks at a time across the cores; blocks are written in task order.
-            for chunk in tasks[start..].chunks(8) {
-                let blocks: Vec<Result<Vec<PhyreSample>, SimError>> = {
-                    use rayon::prelude::*;
-                    chunk.par_iter().map(|&t| task_samples(s, t)).collect()
-                };
-                for (&t, b) in chunk.iter().zip(blocks) {
-                    let b = b?;
-                    f.write_all(&encode_block(t, &b)).map_err(io)?;
-                    parsed.samples.extend(b);
-                    parsed.done_tasks += 1;
-                }
-                f.flush().map_err(io)?;
-                progress(parsed.done_tasks, tasks.len());
-            }
-            f.write_all(&END.to_le_bytes()).map_err(io)?;
-            f.sync_all().map_err(io)?;
-        }
-        Ok(PhyreSet {
-            settings: s.clone(),
-            samples: parsed.samples,
-        })
-    }
-
     pub fn solved_fraction(&self) -> f64 {
         let n = self.samples.iter().filter(|x| x.solved).count();
         n as f64 / self.samples.len().max(1) as f64
@@ -504,4 +329,181 @@ pub fn task_frame_bodies(
         }
     };
     Ok(bodies)
+}
+
+/// One template of the task catalogue.
+#[derive(Serialize)]
+pub struct TemplateInfo<'a> {
+    pub id: &'a str,
+    pub description: &'a str,
+    pub tasks: Vec<&'a str>,
+}
+
+/// Every task of `set` by template, and the scene size, for choosing one.
+#[derive(Serialize)]
+pub struct Catalogue<'a> {
+    pub templates: Vec<TemplateInfo<'a>>,
+    pub size: usize,
+}
+
+pub fn catalogue(set: &TaskSet) -> Catalogue<'_> {
+    let templates = set
+        .templates
+        .iter()
+        .map(|t| TemplateInfo {
+            id: &t.id,
+            description: &t.description,
+            tasks: set
+                .template_tasks(&t.id)
+                .map(|x| x.task_id.as_str())
+                .collect(),
+        })
+        .collect();
+    Catalogue {
+        templates,
+        size: SCENE_SIZE,
+    }
+}
+
+/// One task for drawing: its bodies (shapes in body coordinates) and goal, the scene size and
+/// the red ball's colour.
+#[derive(Serialize)]
+pub struct SceneView<'a> {
+    #[serde(flatten)]
+    pub task: &'a PhyreTask,
+    pub size: usize,
+    pub red: Color,
+}
+
+impl<'a> SceneView<'a> {
+    pub fn of(task: &'a PhyreTask) -> Self {
+        SceneView {
+            task,
+            size: SCENE_SIZE,
+            red: Color::Red,
+        }
+    }
+}
+
+/// Where an action puts the red ball, or why PHYRE refuses it.
+#[derive(Serialize)]
+pub struct Placement {
+    pub valid: bool,
+    pub ball: Option<UserBall>,
+    pub reason: Option<String>,
+}
+
+pub fn placement(task: &PhyreTask, action: Action) -> Result<Placement, SimError> {
+    let placed = place_ball(task, action)?;
+    Ok(Placement {
+        valid: placed.is_ok(),
+        ball: placed.as_ref().ok().copied(),
+        reason: placed.err().map(|why| why.to_string()),
+    })
+}
+
+/// An action's simulation for drawing beside the model's prediction.
+#[derive(Debug, Default, Serialize)]
+pub struct Rollout {
+    pub status: String,
+    /// Why PHYRE refuses the action, when it does.
+    pub reason: Option<String>,
+    pub ball: Option<UserBall>,
+    pub steps: usize,
+    pub stride: usize,
+    /// `[x, y, angle]` per body, one frame per `stride` steps (frame 0: after one step).
+    pub frames: Vec<Vec<f64>>,
+    /// Body index of each RPIN object.
+    pub objects: Vec<usize>,
+    /// RPIN's boxes `[x1, y1, x2, y2]` per object in scene pixels at 1 fps.
+    pub boxes: Vec<Vec<[f32; 4]>>,
+}
+
+/// Simulates `action`, recording a frame every `stride` steps (`stride` divides [`FPS`]).
+pub fn rollout(task: &PhyreTask, action: Action, stride: usize) -> Result<Rollout, SimError> {
+    if stride == 0 || FPS % stride != 0 {
+        return Err(SimError::BadArgument(format!(
+            "stride must divide {FPS}, got {stride}"
+        )));
+    }
+    if let Err(why) = place_ball(task, action)? {
+        return Ok(Rollout {
+            status: Status::InvalidInput.to_string(),
+            reason: Some(why.to_string()),
+            stride,
+            ..Default::default()
+        });
+    }
+    let out = simulate(task, Some(action), stride, true)?;
+    let (mut objects, mut boxes) = (Vec::new(), Vec::new());
+    for k in (0..out.frames.len()).step_by(FPS / stride) {
+        let objs = rpin_objects(&out.posed_bodies(task, k)?);
+        objects = objs.iter().map(|o| o.body_index).collect();
+        boxes.push(
+            objs.iter()
+                .map(|o| model_box_to_scene(o.box_xyxy))
+                .collect(),
+        );
+    }
+    let frames = out
+        .frames
+        .iter()
+        .map(|f| f.bodies.iter().flat_map(|b| [b.x, b.y, b.angle]).collect())
+        .collect();
+    Ok(Rollout {
+        status: out.status.to_string(),
+        reason: None,
+        ball: out.user_ball,
+        steps: out.steps_simulated,
+        stride,
+        frames,
+        objects,
+        boxes,
+    })
+}
+
+/// A PHYRE prediction for drawing, its padding removed.
+#[derive(Debug, Serialize)]
+pub struct ScenePrediction {
+    /// The success probability, or NaN without a classifier.
+    pub score: f32,
+    pub objects: usize,
+    /// Side of each object's predicted mask (0: the model predicts none).
+    pub mask_size: usize,
+    /// `steps` x objects x `[x1, y1, x2, y2]` in scene pixels, y up.
+    #[serde(skip)]
+    pub boxes: Vec<f32>,
+    /// `steps` x objects x `mask_size`^2 probabilities, row 0 at the box's bottom.
+    #[serde(skip)]
+    pub masks: Vec<f32>,
+}
+
+impl ScenePrediction {
+    /// From the model's flat outputs for one sample: `boxes` `[T, O, 4]` normalised
+    /// `(xc, yc, w, h)`, `masks` `[T, O, M, M]` if predicted, and its score if classified.
+    pub fn new(
+        boxes: &[f32],
+        masks: Option<&[f32]>,
+        score: Option<f32>,
+        steps: usize,
+        objects: usize,
+        mask_size: usize,
+    ) -> Self {
+        let boxes = crate::data::unpad_objects(boxes, steps, objects, 4)
+            .chunks_exact(4)
+            .flat_map(|b| predicted_box_to_scene([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let per = mask_size * mask_size;
+        let masks = masks.map_or_else(Vec::new, |m| {
+            crate::data::unpad_objects(m, steps, objects, per)
+        });
+        let mask_size = if masks.is_empty() { 0 } else { mask_size };
+        ScenePrediction {
+            score: score.unwrap_or(f32::NAN),
+            objects,
+            mask_size,
+            boxes,
+            masks,
+        }
+    }
 }
