@@ -2,10 +2,12 @@
 # Builds the page's wasm packages (SIMD128 on; no tool downloads anything):
 #   pkg/         the CPU backend (burn flex), which the page always loads;
 #   pkg/webgpu/  the same plus the WebGPU backend (burn-wgpu), fetched by the page only when the
-#                browser offers a WebGPU adapter (27 MB). Built at opt-level 1 in its own
-#                target folder: its kernels run on the GPU, and from nothing it compiled in 16
-#                minutes on one core against about 40 on two busy ones at opt-level 3.
-#                RPIN_WEB_GPU=0 skips it; RPIN_WEB_GPU_OPT sets its opt-level.
+#                browser offers a WebGPU adapter. Optimised for size by default (opt-level s,
+#                whole-program LTO, then wasm-opt -O where binaryen is installed): 13.8 MB, which
+#                every visitor with a GPU downloads, against 27 MB at opt-level 1. From nothing
+#                that build took 16.5 minutes on two busy cores. RPIN_WEB_GPU_OPT=1 is the fast
+#                build the tests use (its kernels run on the GPU either way); each opt-level
+#                keeps its own target folder. RPIN_WEB_GPU=0 skips the package.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
@@ -30,8 +32,21 @@ build pkg web \
 
 webgpu=null
 if [ "${RPIN_WEB_GPU:-1}" = 1 ]; then
-  build pkg/webgpu web,webgpu CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}-webgpu" \
-    CARGO_PROFILE_RELEASE_OPT_LEVEL="${RPIN_WEB_GPU_OPT:-1}"
+  opt="${RPIN_WEB_GPU_OPT:-s}"
+  case "$opt" in
+    s | z) small=(CARGO_PROFILE_RELEASE_LTO=fat CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1) ;;
+    *) small=() ;;
+  esac
+  dir="${CARGO_TARGET_DIR:-target}-webgpu$([ "$opt" = 1 ] || echo "-$opt")"
+  build pkg/webgpu web,webgpu CARGO_TARGET_DIR="$dir" CARGO_PROFILE_RELEASE_OPT_LEVEL="$opt" "${small[@]}"
+  if [ ${#small[@]} -gt 0 ]; then
+    if command -v wasm-opt >/dev/null 2>&1; then
+      wasm-opt -O pkg/webgpu/rpin_bg.wasm -o pkg/webgpu/rpin_bg.opt.wasm
+      mv pkg/webgpu/rpin_bg.opt.wasm pkg/webgpu/rpin_bg.wasm
+    else
+      echo "wasm-opt (binaryen) is not installed: pkg/webgpu/ is not post-optimised"
+    fi
+  fi
   webgpu='"pkg/webgpu"'
 else
   rm -rf pkg/webgpu

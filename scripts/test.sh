@@ -25,7 +25,8 @@ RUSTFLAGS="-C target-feature=+simd128" wasm-pack test --node --release --mode no
 
 if [ -f tests/e2e/run.mjs ]; then
   step "browser test"
-  scripts/build-web.sh
+  # The WebGPU package at opt-level 1: the same page, built in far less time than the demo's.
+  RPIN_WEB_GPU_OPT=1 scripts/build-web.sh
   node tests/e2e/run.mjs
 fi
 step "all tests passed"

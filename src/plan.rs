@@ -942,13 +942,13 @@ mod tests {
             vec![[12.0, 10.0], [21.0, 20.0], [40.1, 40.0]],
             vec![[14.0, 10.0], [23.0, 20.0], [40.2, 40.0]],
         ];
-        assert!((least_push(&traj, 50) - 0.2).abs() < 1e-5);
-        assert!(!hit_all(&traj, 50));
+        assert!((least_push(&traj, 0, 50) - 0.2).abs() < 1e-5);
         // Only the first frame counted: nothing moved yet.
-        assert_eq!(least_push(&traj, 0), 0.0);
+        assert_eq!(least_push(&traj, 0, 0), 0.0);
         let mut hit = traj.clone();
         hit[2][2] = [44.0, 43.0];
-        assert!((least_push(&hit, 50) - 3.0).abs() < 1e-5);
-        assert!(hit_all(&hit, 50));
+        assert!((least_push(&hit, 0, 50) - 3.0).abs() < 1e-5);
+        // With ball 1 as the cue, balls 0 and 2 count: ball 0 moved 4 px.
+        assert!((least_push(&hit, 1, 50) - 4.0).abs() < 1e-5);
     }
 }

@@ -389,4 +389,61 @@ mod wasm {
             .await
             .is_err());
     }
+
+    fn goal(text: &str) -> JsValue {
+        js_sys::JSON::parse(text).unwrap()
+    }
+
+    #[wasm_bindgen_test]
+    fn shot_planner_scores_every_strike_and_plays_the_best() {
+        let model = Model::load_cpu(WEIGHTS, "simb").map_err(message).unwrap();
+        let (video, _) = scene_history(3, 5, 1);
+        let mut p = web::SimbPlanner::new(&model, &video, 0)
+            .map_err(message)
+            .unwrap();
+        assert_eq!(p.strikes().length(), 120);
+        let hitting = r#"{"kind": "hitting", "within": 50}"#;
+        assert!(p.best(goal(hitting)).unwrap().is_undefined());
+        let mut n = 0;
+        while n < 60 {
+            let m = p.predict_next(25).map_err(message).unwrap();
+            assert!(m > n && m <= 60);
+            n = m;
+        }
+        let target = r#"{"kind": "target", "at": [[1, [30.0, 20.0]]], "step": 40}"#;
+        for (g, reached) in [(hitting, 0.5), (target, 4.0)] {
+            let costs = p.costs(goal(g)).map_err(message).unwrap().to_vec();
+            assert_eq!(costs.len(), 60);
+            assert!(costs.iter().all(|c| c.is_finite()));
+            let best: serde_json::Value =
+                serde_wasm_bindgen::from_value(p.best(goal(g)).unwrap()).unwrap();
+            let min = costs.iter().copied().fold(f32::INFINITY, f32::min);
+            let chosen = best["candidate"].as_u64().unwrap() as usize;
+            assert_eq!(costs[chosen], min, "{g}: the best-scored strike is chosen");
+            let measure = best["measure"].as_f64().unwrap();
+            let success = best["success"].as_bool().unwrap();
+            if g == hitting {
+                assert_eq!(success, measure > reached);
+            } else {
+                assert_eq!(success, measure <= reached);
+            }
+        }
+        for bad in [
+            r#"{"kind": "target", "at": [[3, [1.0, 1.0]]], "step": 40}"#,
+            r#"{"kind": "target", "at": [], "step": 40}"#,
+            r#"{"kind": "target", "at": [[1, [1.0, 1.0]]], "step": 0}"#,
+            r#"{"kind": "hitting", "within": 51}"#,
+            r#"{"kind": "nope"}"#,
+            r#"{"within": 5}"#,
+        ] {
+            assert!(p.costs(goal(bad)).is_err(), "{bad}");
+            assert!(p.best(goal(bad)).is_err(), "{bad}");
+        }
+        assert!(web::SimbPlanner::new(&model, &video, 3).is_err());
+        assert!(web::SimbPlanner::new(&model, &[f32::NAN; 6], 0).is_err());
+        assert!(web::SimbPlanner::new(&model, &video[..5], 0).is_err());
+        let phyre =
+            Model::load_cpu(&web::untrained_weights("phyre-small", 1).unwrap(), "").unwrap();
+        assert!(web::SimbPlanner::new(&phyre, &video, 0).is_err());
+    }
 }
