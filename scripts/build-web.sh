@@ -3,11 +3,11 @@
 #   pkg/         the CPU backend (burn flex), which the page always loads;
 #   pkg/webgpu/  the same plus the WebGPU backend (burn-wgpu), fetched by the page only when the
 #                browser offers a WebGPU adapter. Optimised for size by default (opt-level s,
-#                whole-program LTO, then wasm-opt -O where binaryen is installed): 13.8 MB, which
-#                every visitor with a GPU downloads, against 27 MB at opt-level 1. From nothing
-#                that build took 16.5 minutes on two busy cores. RPIN_WEB_GPU_OPT=1 is the fast
-#                build the tests use (its kernels run on the GPU either way); each opt-level
-#                keeps its own target folder. RPIN_WEB_GPU=0 skips the package.
+#                whole-program LTO): 15.9 MB, which every visitor with a GPU downloads, against
+#                27.0 MB at opt-level 1. From nothing that build took 16.5 minutes on two busy
+#                cores. RPIN_WEB_GPU_OPT=1 is the faster build the tests use (its kernels run on
+#                the GPU either way); each opt-level keeps its own target folder.
+#                RPIN_WEB_GPU=0 skips the package.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
@@ -39,14 +39,6 @@ if [ "${RPIN_WEB_GPU:-1}" = 1 ]; then
   esac
   dir="${CARGO_TARGET_DIR:-target}-webgpu$([ "$opt" = 1 ] || echo "-$opt")"
   build pkg/webgpu web,webgpu CARGO_TARGET_DIR="$dir" CARGO_PROFILE_RELEASE_OPT_LEVEL="$opt" "${small[@]}"
-  if [ ${#small[@]} -gt 0 ]; then
-    if command -v wasm-opt >/dev/null 2>&1; then
-      wasm-opt -O pkg/webgpu/rpin_bg.wasm -o pkg/webgpu/rpin_bg.opt.wasm
-      mv pkg/webgpu/rpin_bg.opt.wasm pkg/webgpu/rpin_bg.wasm
-    else
-      echo "wasm-opt (binaryen) is not installed: pkg/webgpu/ is not post-optimised"
-    fi
-  fi
   webgpu='"pkg/webgpu"'
 else
   rm -rf pkg/webgpu

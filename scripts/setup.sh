@@ -6,8 +6,6 @@ cd "$(dirname "$0")/.."
 need_apt=()
 command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 command -v pkg-config >/dev/null 2>&1 || need_apt+=(pkg-config)
-# wasm-opt, for the size-optimised WebGPU package of the demo.
-command -v wasm-opt >/dev/null 2>&1 || need_apt+=(binaryen)
 if [ "${#need_apt[@]}" -gt 0 ] && [ "${RPIN_SKIP_APT:-0}" != 1 ]; then
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
   $SUDO apt-get update -qq

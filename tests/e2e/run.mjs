@@ -321,6 +321,8 @@ async function run(name, flags, { expectBackend, benchN }) {
     if (expectBackend === "webgpu") {
       if (s.webgpu && s.webgpu.ok) check(s.webgpu.adapter.fallback ? s.backend === "cpu" : s.backend === "webgpu", `auto picks ${s.backend} (adapter ${JSON.stringify(s.webgpu.adapter)})`);
       else log(`WebGPU is not available in this browser: ${s.webgpu ? s.webgpu.why : "not tried"}`);
+      // A browser without an adapter may refuse WebGPU, but a shipped package must start.
+      check(!s.webgpu || s.webgpu.ok || !/failed to start|missing or broken/.test(s.webgpu.why), `the WebGPU package starts (${s.webgpu && (s.webgpu.ok ? "ok" : s.webgpu.why)})`);
     }
     const before = await page.evaluate(() => window.rpinState.predictions);
     await page.waitForFunction((n) => window.rpinState.predictions >= 1, before, { timeout: 30000 });
