@@ -464,13 +464,7 @@ function drawPlan(ctx, sc, s, col) {
     ctx.globalAlpha = 1;
   }
   if (PL.goal === "target" && PL.target) {
-    D.ghost(ctx, PL.target[0], PL.target[1], sc.radius[PL.ball], s, col(PL.ball), String(PL.ball + 1));
-    ctx.save();
-    ctx.fillStyle = "rgba(255,255,255,0.8)";
-    ctx.font = `${Math.max(10, s * 2.2)}px system-ui, sans-serif`;
-    ctx.textBaseline = "bottom";
-    ctx.fillText(`frame ${PL.step}`, (PL.target[0] + sc.radius[PL.ball] + 0.5) * s, (PL.target[1] - sc.radius[PL.ball]) * s);
-    ctx.restore();
+    D.target(ctx, PL.target[0], PL.target[1], sc.radius[PL.ball], s, col(PL.ball), `ball ${PL.ball + 1} at frame ${PL.step}`);
   }
 }
 

@@ -141,6 +141,29 @@ export function ghost(ctx, x, y, r, s, colour, label) {
   ctx.restore();
 }
 
+/** A goal position: a ring of the ball's size with a cross-hair, and a caption beside it. */
+export function target(ctx, x, y, r, s, colour, caption) {
+  ctx.save();
+  ctx.strokeStyle = colour;
+  ctx.lineWidth = Math.max(1.5, s * 0.3);
+  ctx.beginPath();
+  ctx.arc(x * s, y * s, (r + 1) * s, 0, Math.PI * 2);
+  ctx.stroke();
+  ctx.strokeStyle = "rgba(255,255,255,0.85)";
+  ctx.lineWidth = Math.max(1, s * 0.15);
+  ctx.beginPath();
+  for (const [dx, dy] of [[1, 0], [-1, 0], [0, 1], [0, -1]]) {
+    ctx.moveTo((x + dx * (r + 0.4)) * s, (y + dy * (r + 0.4)) * s);
+    ctx.lineTo((x + dx * (r + 1.8)) * s, (y + dy * (r + 1.8)) * s);
+  }
+  ctx.stroke();
+  ctx.fillStyle = "rgba(255,255,255,0.85)";
+  ctx.font = `${Math.max(10, s * 2.2)}px system-ui, sans-serif`;
+  ctx.textBaseline = "bottom";
+  ctx.fillText(caption, (x + r + 1.5) * s, (y - r - 0.5) * s);
+  ctx.restore();
+}
+
 /** The cue: pull-back line from the ball to the pointer, and the strike arrow. */
 export function aim(ctx, cue, v, maxSpeed, pull, s, dragging) {
   const speed = Math.hypot(v[0], v[1]);
