@@ -421,7 +421,7 @@ pub struct Rollout {
 
 /// Simulates `action`, recording a frame every `stride` steps (`stride` divides [`FPS`]).
 pub fn rollout(task: &PhyreTask, action: Action, stride: usize) -> Result<Rollout, SimError> {
-    if stride == 0 || FPS % stride != 0 {
+    if stride == 0 || !FPS.is_multiple_of(stride) {
         return Err(SimError::BadArgument(format!(
             "stride must divide {FPS}, got {stride}"
         )));
