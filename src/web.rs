@@ -493,11 +493,6 @@ impl SimbPlanner {
         })
     }
 
-    /// The candidate strikes, flat `[vx, vy]` each (px/frame).
-    pub fn strikes(&self) -> Float32Array {
-        Float32Array::from(self.planner.strikes().as_flattened())
-    }
-
     /// Predicts the next `batch` candidates' rollouts; returns how many are predicted.
     #[wasm_bindgen(js_name = predictNext)]
     pub fn predict_next(&mut self, batch: usize) -> Result<usize, JsValue> {
@@ -505,6 +500,11 @@ impl SimbPlanner {
         self.planner
             .predict_next(m, batch, &m.device())
             .map_err(err)
+    }
+
+    /// The candidate strikes, flat `[vx, vy]` each (px/frame).
+    pub fn strikes(&self) -> Float32Array {
+        Float32Array::from(self.planner.strikes().as_flattened())
     }
 
     /// Each predicted candidate's cost for `goal` by its predicted rollout, lower is better.

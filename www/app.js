@@ -387,10 +387,7 @@ async function planShot() {
   const st = (state.plan = { goal, candidates: 0, scored: 0, chosen: null, success: null, measure: null, done: false, cancelled: false, ms: 0 });
   const bar = $("plan-progress");
   const status = $("plan-status");
-  $("plan").disabled = true;
-  $("plan-cancel").hidden = false;
-  bar.hidden = false;
-  bar.value = 0;
+  const controlsDone = D.jobControls($("plan"), $("plan-cancel"), bar);
   PL.result = null;
   const t0 = performance.now();
   try {
@@ -428,9 +425,8 @@ async function planShot() {
     showError(e);
   } finally {
     PL.job = null;
-    bar.hidden = true;
+    controlsDone();
     $("plan").disabled = false;
-    $("plan-cancel").hidden = true;
   }
 }
 

@@ -267,6 +267,21 @@ export function strikeArrows(ctx, cue, strikes, costs, chosen, s) {
   ctx.restore();
 }
 
+/**
+ * A long job's controls while it runs: its start button disabled, Cancel and the progress bar
+ * shown. Returns the function that hides them again (the caller re-enables the start button).
+ */
+export function jobControls(start, cancel, bar) {
+  start.disabled = true;
+  cancel.hidden = false;
+  bar.hidden = false;
+  bar.value = 0;
+  return () => {
+    cancel.hidden = true;
+    bar.hidden = true;
+  };
+}
+
 /** Per-step error bars (pixels), the current step highlighted. */
 export function errorChart(canvas, errors, current, k) {
   const { ctx, w, h } = fit(canvas);

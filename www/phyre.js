@@ -1,6 +1,6 @@
 // The PHYRE tab: task browser, place the red ball, simulate, compare RPIN's predicted boxes with
 // the simulator's, and the success verdict. Compute runs in the worker (see worker.js).
-import { fit, heatColor, onNextFrame, saveClip } from "./draw.js";
+import { fit, heatColor, jobControls, onNextFrame, saveClip } from "./draw.js";
 
 const $ = (id) => document.getElementById(id);
 const SIZE = 256;
@@ -627,10 +627,7 @@ export function setupPhyre(ctx) {
     const id = P.task.task_id;
     const bar = $("phyre-solve-progress");
     const status = $("phyre-solve-status");
-    $("phyre-solve").disabled = true;
-    $("phyre-solve-cancel").hidden = false;
-    bar.hidden = false;
-    bar.value = 0;
+    const controlsDone = jobControls($("phyre-solve"), $("phyre-solve-cancel"), bar);
     const S = (ps.solve = { taskId: id, candidates: 0, scored: 0, attempts: 0, solved: false, auccess: 0, done: false, cancelled: false, scoreMs: 0 });
     P.seq++;
     P.shot = null;
@@ -681,9 +678,8 @@ export function setupPhyre(ctx) {
         status.textContent = "Cancelled.";
       }
       if (solving === job) solving = null;
+      controlsDone();
       $("phyre-solve").disabled = !canSolve();
-      $("phyre-solve-cancel").hidden = true;
-      bar.hidden = true;
       draw();
     }
   }
