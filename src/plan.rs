@@ -6,7 +6,7 @@ use burn::tensor::Device;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::data::simb::{fill_batch, SimbSet};
+use crate::data::simb::{fill_batch, norm_centre_to_px, SimbSet};
 use crate::data::to_device;
 use crate::model::Rpin;
 use crate::sim::phyre::{Action, PhyreTask, Status, UserBall};
@@ -62,6 +62,11 @@ fn least_push(traj: &[Vec<[f32; 2]>], cue: usize, steps: usize) -> f32 {
                 .fold(0.0, f32::max)
         })
         .fold(f32::INFINITY, f32::min)
+}
+
+/// Every ball other than the cue was set moving (more than half a pixel) within `steps` frames.
+fn hits_all(traj: &[Vec<[f32; 2]>], cue: usize, steps: usize) -> bool {
+    least_push(traj, cue, steps) > 0.5
 }
 
 /// Frames the planner predicts (frame 0 = the strike).
@@ -167,11 +172,6 @@ impl ShotPlanner {
         &self.strikes
     }
 
-    /// Candidates predicted so far (in candidate order).
-    pub fn predicted(&self) -> usize {
-        self.predicted.len()
-    }
-
     pub fn done(&self) -> bool {
         self.predicted.len() == self.strikes.len()
     }
@@ -213,7 +213,11 @@ impl ShotPlanner {
             let mut traj: Vec<Vec<[f32; 2]>> = video.positions[..k].to_vec();
             for s in 0..steps {
                 let at = |j: usize| ((i * steps + s) * o + j) * 4;
-                traj.push((0..o).map(|j| [p[at(j)] * w, p[at(j) + 1] * h]).collect());
+                let centre = |j: usize| {
+                    let q = at(j);
+                    norm_centre_to_px([p[q], p[q + 1], p[q + 2], p[q + 3]], w, h)
+                };
+                traj.push((0..o).map(centre).collect());
             }
             self.predicted.push(traj);
         }
@@ -237,20 +241,24 @@ impl ShotPlanner {
     /// the predicted distance from the target, or minus the least push. A rollout never keeps
     /// a resting ball exactly still, so Hitting prefers the strike whose least-moved other ball
     /// moves farthest rather than the first one past a threshold.
-    pub fn costs(&self, goal: &ShotGoal) -> Vec<f64> {
-        self.predicted
+    /// A goal this table cannot be asked (see [`ShotGoal::check`]) is an error.
+    pub fn costs(&self, goal: &ShotGoal) -> Result<Vec<f64>, String> {
+        goal.check(self.cfg.radius.len())?;
+        Ok(self
+            .predicted
             .iter()
             .map(|p| match goal {
                 ShotGoal::Hitting { within } => -(least_push(p, self.cue, *within) as f64),
                 ShotGoal::Target { at, step } => distance(&p[*step], at),
             })
-            .collect()
+            .collect())
     }
 
-    /// The predicted candidate of least cost (the first of equals).
-    pub fn best(&self, goal: &ShotGoal) -> Option<usize> {
-        let c = self.costs(goal);
-        (0..c.len()).min_by(|&a, &b| c[a].total_cmp(&c[b]))
+    /// The predicted candidate of least cost (the first of equals); `None` before any is
+    /// predicted.
+    pub fn best(&self, goal: &ShotGoal) -> Result<Option<usize>, String> {
+        let c = self.costs(goal)?;
+        Ok((0..c.len()).min_by(|&a, &b| c[a].total_cmp(&c[b])))
     }
 
     /// The simulator's video of candidate `i`.
@@ -259,12 +267,16 @@ impl ShotPlanner {
     }
 
     /// Candidate `i` executed in the simulator and judged by `goal`.
-    pub fn outcome(&self, i: usize, goal: &ShotGoal) -> Option<ShotOutcome> {
-        let traj = &self.truth.get(i)?.positions;
+    pub fn outcome(&self, i: usize, goal: &ShotGoal) -> Result<ShotOutcome, String> {
+        goal.check(self.cfg.radius.len())?;
+        let traj = &self
+            .video(i)
+            .ok_or_else(|| format!("no candidate {i}"))?
+            .positions;
         let (measure, success) = match goal {
             ShotGoal::Hitting { within } => {
                 let push = least_push(traj, self.cue, *within) as f64;
-                (push, push > 0.5)
+                (push, hits_all(traj, self.cue, *within))
             }
             ShotGoal::Target { at, step } => {
                 let d = (step.saturating_sub(5)..=step + 5)
@@ -274,7 +286,7 @@ impl ShotPlanner {
                 (d, d <= TARGET_REACHED_PX)
             }
         };
-        Some(ShotOutcome {
+        Ok(ShotOutcome {
             candidate: i,
             strike: self.strikes[i],
             measure,
@@ -304,10 +316,6 @@ pub fn plan_simb(
     let n_cands = candidate_actions().len();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut tm, mut tr, mut hm, mut hr) = (0.0, 0.0, 0usize, 0usize);
-    let measure = |p: &ShotPlanner, i: usize, goal: &ShotGoal| {
-        p.outcome(i, goal)
-            .ok_or_else(|| format!("no candidate {i}"))
-    };
     for task in 0..tasks {
         let (pos, _) =
             initial_state(&cfg, video_seed(seed, task as u64)).map_err(|e| e.to_string())?;
@@ -322,15 +330,19 @@ pub fn plan_simb(
             .enumerate()
             .collect();
         let goal = ShotGoal::Target { at, step: 40 };
-        let best = planner.best(&goal).unwrap_or(0);
-        tm += measure(&planner, best, &goal)?.measure;
-        tr += measure(&planner, rng.random_range(0..n_cands), &goal)?.measure;
+        let best = planner.best(&goal)?.unwrap_or(0);
+        tm += planner.outcome(best, &goal)?.measure;
+        tr += planner
+            .outcome(rng.random_range(0..n_cands), &goal)?
+            .measure;
 
         // Hitting: strike so that both other balls are hit within 50 steps.
         let goal = ShotGoal::Hitting { within: 50 };
-        let chosen = planner.best(&goal).unwrap_or(0);
-        hm += measure(&planner, chosen, &goal)?.success as usize;
-        hr += measure(&planner, rng.random_range(0..n_cands), &goal)?.success as usize;
+        let chosen = planner.best(&goal)?.unwrap_or(0);
+        hm += planner.outcome(chosen, &goal)?.success as usize;
+        hr += planner
+            .outcome(rng.random_range(0..n_cands), &goal)?
+            .success as usize;
         progress(task + 1);
     }
     let n = tasks.max(1) as f64;
@@ -943,11 +955,13 @@ mod tests {
             vec![[14.0, 10.0], [23.0, 20.0], [40.2, 40.0]],
         ];
         assert!((least_push(&traj, 0, 50) - 0.2).abs() < 1e-5);
+        assert!(!hits_all(&traj, 0, 50));
         // Only the first frame counted: nothing moved yet.
         assert_eq!(least_push(&traj, 0, 0), 0.0);
         let mut hit = traj.clone();
         hit[2][2] = [44.0, 43.0];
         assert!((least_push(&hit, 0, 50) - 3.0).abs() < 1e-5);
+        assert!(hits_all(&hit, 0, 50));
         // With ball 1 as the cue, balls 0 and 2 count: ball 0 moved 4 px.
         assert!((least_push(&hit, 1, 50) - 4.0).abs() < 1e-5);
     }

@@ -471,7 +471,6 @@ impl PhyreSolver {
 pub struct SimbPlanner {
     model: Rc<Inner>,
     planner: ShotPlanner,
-    balls: usize,
 }
 
 #[wasm_bindgen]
@@ -489,7 +488,6 @@ impl SimbPlanner {
         Ok(SimbPlanner {
             model: model.inner.clone(),
             planner: ShotPlanner::new(&cfg, &start, cue).map_err(err)?,
-            balls,
         })
     }
 
@@ -513,6 +511,7 @@ impl SimbPlanner {
         let costs: Vec<f32> = self
             .planner
             .costs(&goal)
+            .map_err(err)?
             .iter()
             .map(|&c| c as f32)
             .collect();
@@ -523,21 +522,14 @@ impl SimbPlanner {
     /// success}`, or `undefined` before any is predicted.
     pub fn best(&self, goal: JsValue) -> Result<JsValue, JsValue> {
         let goal = self.goal(goal)?;
-        match self
-            .planner
-            .best(&goal)
-            .and_then(|i| self.planner.outcome(i, &goal))
-        {
-            Some(o) => to_js(&o),
+        match self.planner.best(&goal).map_err(err)? {
+            Some(i) => to_js(&self.planner.outcome(i, &goal).map_err(err)?),
             None => Ok(JsValue::UNDEFINED),
         }
     }
 
     fn goal(&self, goal: JsValue) -> Result<ShotGoal, JsValue> {
-        let goal: ShotGoal = serde_wasm_bindgen::from_value(goal)
-            .map_err(|e| err(format!("not a planning goal: {e}")))?;
-        goal.check(self.balls).map_err(err)?;
-        Ok(goal)
+        serde_wasm_bindgen::from_value(goal).map_err(|e| err(format!("not a planning goal: {e}")))
     }
 }
 

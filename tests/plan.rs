@@ -40,9 +40,9 @@ fn the_simulator_judges_hitting_and_target_state() {
     let hit = p.outcome(right, &target).unwrap();
     assert!(hit.success && hit.measure == 0.0, "{hit:?}");
     assert!(!p.outcome(across, &target).unwrap().success);
-    assert!(p.outcome(60, &target).is_none());
+    assert!(p.outcome(60, &target).is_err());
     // Nothing predicted yet: no best candidate.
-    assert_eq!(p.best(&hitting), None);
+    assert_eq!(p.best(&hitting), Ok(None));
 }
 
 #[test]
@@ -70,7 +70,7 @@ fn predicting_in_batches_equals_one_pass() {
         },
     ];
     for goal in &goals {
-        let (a, b) = (whole.costs(goal), steps.costs(goal));
+        let (a, b) = (whole.costs(goal).unwrap(), steps.costs(goal).unwrap());
         assert_eq!(a.len(), 60);
         let worst = a
             .iter()
@@ -78,13 +78,15 @@ fn predicting_in_batches_equals_one_pass() {
             .map(|(x, y)| (x - y).abs())
             .fold(0.0, f64::max);
         assert!(worst < 1e-3, "{goal:?}: batches differ by {worst}");
-        let best = whole.best(goal).unwrap();
+        let best = whole.best(goal).unwrap().unwrap();
         assert!(a.iter().all(|&c| c >= a[best]));
     }
 }
 
 #[test]
 fn bad_goals_and_tables_are_refused() {
+    let cfg = SimbConfig::with_balls(3);
+    let planner = ShotPlanner::new(&cfg, &ROW, 0).unwrap();
     for bad in [
         ShotGoal::Hitting { within: 0 },
         ShotGoal::Hitting {
@@ -108,8 +110,10 @@ fn bad_goals_and_tables_are_refused() {
         },
     ] {
         assert!(bad.check(3).is_err(), "{bad:?}");
+        // The planner refuses them too, rather than reading past its frames or balls.
+        assert!(planner.costs(&bad).is_err(), "{bad:?}");
+        assert!(planner.outcome(0, &bad).is_err(), "{bad:?}");
     }
-    let cfg = SimbConfig::with_balls(3);
     assert!(ShotPlanner::new(&cfg, &ROW, 3).is_err());
     assert!(ShotPlanner::new(&cfg, &[[1.0, 1.0], [1.5, 1.0], [30.0, 30.0]], 0).is_err());
 }
