@@ -442,13 +442,14 @@ pub fn action_inputs(
     task: &PhyreTask,
     action: Action,
 ) -> Result<(crate::model::Batch, usize), String> {
-    use crate::render::phyre::{rpin_objects, MODEL_SIZE};
+    use crate::render::phyre::{rpin_object_indices, MODEL_SIZE};
     model.cfg.check_phyre_input(MODEL_SIZE)?;
     let ball = match crate::sim::phyre::place_ball(task, action).map_err(|e| e.to_string())? {
         Ok(b) => b,
         Err(why) => return Err(format!("invalid action: {why}")),
     };
-    let objects = rpin_objects(&crate::sim::phyre::scene_with_ball(task, Some(ball))).len();
+    // Counting needs only which bodies are objects; `phyre_inputs` draws them.
+    let objects = rpin_object_indices(&crate::sim::phyre::scene_with_ball(task, Some(ball))).len();
     if objects == 0 {
         return Err("the scene has no object to predict".into());
     }
