@@ -140,12 +140,55 @@ impl Conv {
                 + self.bias.clone().reshape([1, cout, 1]);
             return y.reshape([n, cout, h, w]);
         }
+        if cin <= 4 && k > 1 && !x.device().is_autodiff() {
+            return self.forward_patches(x);
+        }
         conv2d(
             x,
             self.weight.clone(),
             Some(self.bias.clone()),
             self.options(),
         )
+    }
+
+    /// The conv as one gather and one matmul (im2col), for inference on inputs with few
+    /// channels (the backbone's first, 7x7 conv on RGB): the CPU backend's direct path for
+    /// such convs ran 5x slower than its matmul in the browser.
+    fn forward_patches(&self, x: Tensor<4>) -> Tensor<4> {
+        let [cout, cin, k, _] = self.weight.dims();
+        let [n, _, h, w] = x.dims();
+        let (s, pad) = (self.stride, self.padding);
+        let (hp, wp) = (h + 2 * pad, w + 2 * pad);
+        let (oh, ow) = ((hp - k) / s + 1, (wp - k) / s + 1);
+        let mut index = Vec::with_capacity(oh * ow * cin * k * k);
+        for oy in 0..oh {
+            for ox in 0..ow {
+                for ci in 0..cin {
+                    for ky in 0..k {
+                        let row = ci * hp * wp + (oy * s + ky) * wp + ox * s;
+                        index.extend((row..row + k).map(|i| i as i64));
+                    }
+                }
+            }
+        }
+        let len = index.len();
+        let index = Tensor::<1, Int>::from_data(TensorData::new(index, [len]), &x.device());
+        let ckk = cin * k * k;
+        let y = x
+            .pad((pad, pad, pad, pad), PadMode::Constant(0.0))
+            .reshape([n, cin * hp * wp])
+            .select(1, index)
+            .reshape([n * oh * ow, ckk])
+            .matmul(
+                self.weight
+                    .clone()
+                    .permute([1, 2, 3, 0])
+                    .reshape([ckk, cout]),
+            )
+            + self.bias.clone().unsqueeze::<2>();
+        y.reshape([n, oh * ow, cout])
+            .swap_dims(1, 2)
+            .reshape([n, cout, oh, ow])
     }
 
     /// This conv on `p x p` maps (stride 1, size-preserving padding) as a layer on
@@ -257,7 +300,12 @@ impl Kernel {
                 TensorData::new(index, [len]),
                 &weight.device(),
             )),
-            w: weight.clone().reshape([cout, cin * k * k]).transpose(),
+            // Contiguous `[Cin*k*k, Cout]` (the reshape of the permuted view copies): a
+            // transposed view made the CPU backend's gemm repack the kernel on every call.
+            w: weight
+                .clone()
+                .permute([1, 2, 3, 0])
+                .reshape([cin * k * k, cout]),
             p,
         }
     }
@@ -457,6 +505,37 @@ mod tests {
                     "n{n} {cin}->{cout} k{k} p{p} unroll {unroll}: {diff}"
                 );
             }
+        }
+    }
+
+    /// The gather-and-matmul form of few-channel convs (inference) computes the backend's conv,
+    /// with strides, paddings and sizes that leave pixels out.
+    #[test]
+    fn few_channel_convs_match_conv2d() {
+        let device = Device::flex();
+        let mut init = Init::new(5);
+        for (n, cin, cout, k, stride, pad, h, w) in [
+            (4, 3, 16, 7, 2, 3, 64, 64),
+            (2, 3, 5, 7, 2, 3, 13, 10),
+            (1, 1, 2, 3, 1, 1, 5, 4),
+            (3, 4, 3, 3, 2, 0, 9, 8),
+            (2, 2, 20, 5, 3, 2, 11, 7),
+        ] {
+            let conv = Conv::new(cin, cout, k, stride, pad, &mut init, &device);
+            let x = tensor(init.uniform(n * cin * h * w, 1.0), [n, cin, h, w], &device);
+            let want = conv2d(
+                x.clone(),
+                conv.weight.clone(),
+                Some(conv.bias.clone()),
+                conv.options(),
+            );
+            let got = conv.forward(x);
+            assert_eq!(got.dims(), want.dims());
+            let diff = (got - want).abs().max().into_scalar::<f32>();
+            assert!(
+                diff < 1e-5,
+                "{cin}->{cout} k{k} s{stride} p{pad} {h}x{w}: {diff}"
+            );
         }
     }
 }

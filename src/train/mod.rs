@@ -41,6 +41,13 @@ pub struct RunSettings {
     /// Weights file the run starts from instead of a random initialisation.
     #[serde(default)]
     pub init: Option<PathBuf>,
+    /// PHYRE only: solved (and as many unsolved) training samples per task.
+    #[serde(default = "default_samples_per_task")]
+    pub samples_per_task: usize,
+}
+
+fn default_samples_per_task() -> usize {
+    crate::data::phyre::DEFAULT_SOLVED_PER_TASK
 }
 
 impl RunSettings {
@@ -211,6 +218,9 @@ impl Data {
             let mut g = GenSettings::new(&s.setup, split, t + 1);
             g.max_tasks = tasks;
             g.seed = s.seed;
+            if split == "train" {
+                g.set_samples_per_task(s.samples_per_task);
+            }
             let path = phyre_cache(out, &g);
             if let Some(d) = path.parent() {
                 std::fs::create_dir_all(d).map_err(|e| crate::io::err(d, e))?;

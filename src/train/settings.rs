@@ -61,6 +61,10 @@ pub struct RunArgs {
     /// ones.
     #[arg(long)]
     pub init: Option<PathBuf>,
+    /// PHYRE: at most this many solved training samples per task, with as many unsolved ones,
+    /// among its first 25x as many valid candidate actions; 1 to 256 (default 4).
+    #[arg(long, value_parser = usize_in::<1, 256>)]
+    pub samples_per_task: Option<usize>,
 }
 
 fn set<T>(dst: &mut T, v: Option<T>) {
@@ -97,8 +101,14 @@ impl RunArgs {
                 String::new()
             },
             init: self.init.clone(),
+            samples_per_task: self
+                .samples_per_task
+                .unwrap_or(crate::data::phyre::DEFAULT_SOLVED_PER_TASK),
             model,
         };
+        if !phyre && self.samples_per_task.is_some() {
+            return Err("--samples-per-task is for PHYRE configs".into());
+        }
         if !phyre && (settings.train_videos == 0 || settings.val_videos == 0) {
             return Err("--train-videos and --val-videos must be positive for SimB".into());
         }

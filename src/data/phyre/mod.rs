@@ -23,6 +23,9 @@ use crate::sim::phyre::{
 };
 use crate::sim::SimError;
 
+/// Solved training samples per task unless a run asks for more.
+pub const DEFAULT_SOLVED_PER_TASK: usize = 4;
+
 /// How a sample set is drawn. Stored in the cache, which is regenerated when they differ.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct GenSettings {
@@ -42,12 +45,24 @@ pub struct GenSettings {
 }
 
 impl GenSettings {
-    /// The cache file's name for these settings.
+    /// The cache file's name for these settings (sets with other sample counts per task live
+    /// beside the default ones rather than replacing them).
     pub fn file_name(&self) -> String {
+        let per_task = match self.solved_per_task {
+            DEFAULT_SOLVED_PER_TASK => String::new(),
+            n => format!("-{n}pt"),
+        };
         format!(
-            "phyre-{}-{}-{}t-{}s.bin",
+            "phyre-{}-{}-{}t-{}s{per_task}.bin",
             self.setup, self.split, self.max_tasks, self.frames
         )
+    }
+
+    /// Up to `n` solved and `n` unsolved samples per task, searched among `25 n` valid
+    /// candidates (the default 4 among 100).
+    pub fn set_samples_per_task(&mut self, n: usize) {
+        self.solved_per_task = n;
+        self.attempts = 25 * n;
     }
 
     pub fn new(setup: &str, split: &str, frames: usize) -> Self {
@@ -56,8 +71,8 @@ impl GenSettings {
             split: split.into(),
             max_tasks: 0,
             frames,
-            solved_per_task: 4,
-            attempts: 100,
+            solved_per_task: DEFAULT_SOLVED_PER_TASK,
+            attempts: 25 * DEFAULT_SOLVED_PER_TASK,
             seed: 0,
         }
     }
