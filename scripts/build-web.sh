@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
 # Builds the page's wasm packages (SIMD128 on; no tool downloads anything):
 #   pkg/         the CPU backend (burn flex), which the page always loads;
-#   pkg/webgpu/  the same plus the WebGPU backend (burn-wgpu), fetched by the page only when the
-#                browser offers a WebGPU adapter. Optimised for size by default (opt-level s,
-#                whole-program LTO): 15.9 MB, which every visitor with a GPU downloads, against
-#                27.0 MB at opt-level 1. From nothing that build took 16.5 minutes on two busy
-#                cores. RPIN_WEB_GPU_OPT=1 is the faster build the tests use (its kernels run on
-#                the GPU either way); each opt-level keeps its own target folder.
+#   pkg/webgpu/  the WebGPU backend (burn-wgpu) without the CPU one, fetched by the page only
+#                when the browser offers a WebGPU adapter. Optimised for size by default
+#                (opt-level z, whole-program LTO, then binaryen's wasm-opt -Oz from
+#                scripts/binaryen): that is what every visitor with a GPU downloads.
+#                RPIN_WEB_GPU_OPT=1 is the faster build the tests use (its kernels run on the GPU
+#                either way; no wasm-opt); each opt-level keeps its own target folder.
 #                RPIN_WEB_GPU=0 skips the package.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
@@ -32,13 +32,39 @@ build pkg web \
 
 webgpu=null
 if [ "${RPIN_WEB_GPU:-1}" = 1 ]; then
-  opt="${RPIN_WEB_GPU_OPT:-s}"
+  opt="${RPIN_WEB_GPU_OPT:-z}"
   case "$opt" in
     s | z) small=(CARGO_PROFILE_RELEASE_LTO=fat CARGO_PROFILE_RELEASE_CODEGEN_UNITS=1) ;;
     *) small=() ;;
   esac
   dir="${CARGO_TARGET_DIR:-target}-webgpu$([ "$opt" = 1 ] || echo "-$opt")"
-  build pkg/webgpu web,webgpu CARGO_TARGET_DIR="$dir" CARGO_PROFILE_RELEASE_OPT_LEVEL="$opt" "${small[@]}"
+  build pkg/webgpu webgpu CARGO_TARGET_DIR="$dir" CARGO_PROFILE_RELEASE_OPT_LEVEL="$opt" "${small[@]}"
+  if [ "$opt" = s ] || [ "$opt" = z ]; then
+    # binaryen from npm (Debian 12's wasm-opt 108 breaks wasm-bindgen's externref table), run
+    # until it stops shrinking (2.5 % smaller than one pass); it also drops the name section.
+    # Single-threaded: 5-6 minutes here.
+    wasm_opt=scripts/binaryen/node_modules/binaryen/bin/wasm-opt
+    [ -x "$wasm_opt" ] || (cd scripts/binaryen && npm ci --no-audit --no-fund)
+    f=pkg/webgpu/rpin_bg.wasm
+    echo "wasm-opt -O$opt on $f ($(stat -c %s "$f") bytes)"
+    node "$wasm_opt" "-O$opt" --converge --enable-bulk-memory --enable-simd --enable-reference-types \
+      --enable-nontrapping-float-to-int --enable-sign-ext --enable-multivalue \
+      --enable-mutable-globals --strip-debug --strip-producers "$f" -o "$f.opt"
+    mv "$f.opt" "$f"
+    # The optimised module must still start (that is what broke with binaryen 108).
+    node --input-type=module - "$f" <<'JS'
+import { readFileSync } from "node:fs";
+import { pathToFileURL } from "node:url";
+const file = process.argv[2];
+const mod = await import(pathToFileURL(file.replace(/_bg\.wasm$/, ".js")).href);
+await mod.default({ module_or_path: readFileSync(file) });
+const scene = mod.simbScene(3, 1);
+const video = mod.simbSimulate(Float32Array.from(scene.positions.flat()), new Float32Array(6), 3);
+if (!mod.hasWebgpu() || mod.hasCpu() || video.length !== 18) {
+  throw new Error(`${file}: the optimised module does not work`);
+}
+JS
+  fi
   webgpu='"pkg/webgpu"'
 else
   rm -rf pkg/webgpu

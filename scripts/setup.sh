@@ -22,6 +22,10 @@ if ! command -v wasm-bindgen >/dev/null 2>&1 || ! wasm-bindgen --version | grep 
 fi
 command -v wasm-pack >/dev/null 2>&1 || cargo install wasm-pack --locked
 
-if [ -f tests/e2e/package-lock.json ] && [ ! -d tests/e2e/node_modules ]; then
-  (cd tests/e2e && npm ci --no-audit --no-fund)
-fi
+# npm packages from the committed lockfiles: the browser test's, and binaryen for the demo's
+# size-optimised WebGPU package.
+for d in tests/e2e scripts/binaryen; do
+  if [ -f "$d/package-lock.json" ] && [ ! -d "$d/node_modules" ]; then
+    (cd "$d" && npm ci --no-audit --no-fund)
+  fi
+done

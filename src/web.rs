@@ -78,6 +78,24 @@ pub fn simd_enabled() -> bool {
     cfg!(target_feature = "simd128")
 }
 
+/// Whether this build carries the CPU backend (the WebGPU package does not).
+#[wasm_bindgen(js_name = hasCpu)]
+pub fn has_cpu() -> bool {
+    cfg!(feature = "web")
+}
+
+#[cfg(feature = "web")]
+fn cpu_device() -> Result<Device, JsValue> {
+    Ok(Device::flex())
+}
+
+#[cfg(not(feature = "web"))]
+fn cpu_device() -> Result<Device, JsValue> {
+    Err(err(
+        "this package has no CPU backend (the page loads it from pkg/)",
+    ))
+}
+
 /// Whether this build carries the WebGPU backend.
 #[wasm_bindgen(js_name = hasWebgpu)]
 pub fn has_webgpu() -> bool {
@@ -299,7 +317,7 @@ impl Model {
     /// accepts any) onto the CPU backend.
     #[wasm_bindgen(js_name = loadCpu)]
     pub fn load_cpu(bytes: &[u8], preset: &str) -> Result<Model, JsValue> {
-        Ok(Model::on(load(bytes, preset, &Device::flex())?, "cpu"))
+        Ok(Model::on(load(bytes, preset, &cpu_device()?)?, "cpu"))
     }
 
     /// Loads the weights onto the WebGPU backend (the adapter is requested on first use).
@@ -542,7 +560,7 @@ pub fn bench_model(preset: &str, steps: usize, reps: usize) -> Result<JsValue, J
         return Err(err("reps must be positive"));
     }
     let cfg = RpinConfig::preset(preset).map_err(err)?;
-    to_js(&crate::bench::model_times(&cfg, steps, reps, &Device::flex()).map_err(err)?)
+    to_js(&crate::bench::model_times(&cfg, steps, reps, &cpu_device()?).map_err(err)?)
 }
 
 /// The weights of a freshly initialised, untrained model of `preset` in rpin's format (for
@@ -550,6 +568,6 @@ pub fn bench_model(preset: &str, steps: usize, reps: usize) -> Result<JsValue, J
 #[wasm_bindgen(js_name = untrainedWeights)]
 pub fn untrained_weights(preset: &str, seed: u32) -> Result<Vec<u8>, JsValue> {
     let cfg = RpinConfig::preset(preset).map_err(err)?;
-    let mut m = Rpin::new(&cfg, seed as u64, &Device::flex()).map_err(err)?;
+    let mut m = Rpin::new(&cfg, seed as u64, &cpu_device()?).map_err(err)?;
     weights::save_bytes(&mut m, BTreeMap::new()).map_err(err)
 }

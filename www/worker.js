@@ -103,14 +103,20 @@ async function init({ weightsUrl, presetName }) {
     post({ type: "panic", message });
   });
   const t0 = performance.now();
-  let model;
-  try {
-    model = wasm.Model.loadCpu(wBytes, preset);
-  } catch (e) {
-    throw new Error(`the weights file ${weightsHref} cannot be used: ${e.message ?? e}`);
-  }
   weightsBytes = wBytes;
-  models.cpu = model;
+  let model;
+  if (wasm.hasCpu()) {
+    try {
+      model = wasm.Model.loadCpu(wBytes, preset);
+    } catch (e) {
+      throw new Error(`the weights file ${weightsHref} cannot be used: ${e.message ?? e}`);
+    }
+    models.cpu = model;
+  } else {
+    // The WebGPU package has no CPU backend: its model lives on the GPU from the start.
+    await webgpu();
+    model = models.webgpu;
+  }
   return {
     version: wasm.version(),
     simd: wasm.simdEnabled(),
