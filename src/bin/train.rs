@@ -129,8 +129,15 @@ fn main() -> ExitCode {
     {
         let stop = stop.clone();
         let _ = ctrlc::set_handler(move || {
-            eprintln!("\ninterrupted (Ctrl-C or SIGTERM): saving a checkpoint");
-            stop.store(true, Ordering::SeqCst);
+            // The flag is read between training steps; while PHYRE samples are generated a
+            // second interrupt quits at once (the cache resumes from its last whole task).
+            if stop.swap(true, Ordering::SeqCst) {
+                eprintln!("\ninterrupted again: quitting without a checkpoint");
+                std::process::exit(130);
+            }
+            eprintln!(
+                "\ninterrupted (Ctrl-C or SIGTERM): saving a checkpoint after this step (again to quit now)"
+            );
         });
     }
     let trainer = Trainer {
