@@ -106,3 +106,22 @@ fn auccess_weights_early_successes() {
     assert!((auccess(Some(2), 100) - second).abs() < 1e-12);
     assert!(auccess(Some(3), 100) < auccess(Some(2), 100));
 }
+
+/// A set with another sample count per task has its own cache file beside the default one,
+/// searched among 25 candidates per sample.
+#[test]
+fn samples_per_task_get_their_own_cache_file() {
+    let default = GenSettings::new("ball_within_template", "train", 11);
+    assert_eq!(
+        default.file_name(),
+        "phyre-ball_within_template-train-0t-11s.bin"
+    );
+    let mut more = default.clone();
+    more.set_samples_per_task(16);
+    assert_eq!(
+        more.file_name(),
+        "phyre-ball_within_template-train-0t-11s-16pt.bin"
+    );
+    assert_eq!((more.solved_per_task, more.attempts), (16, 400));
+    assert_eq!((default.solved_per_task, default.attempts), (4, 100));
+}
