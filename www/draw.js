@@ -395,12 +395,16 @@ export function clipName() {
   return `rpin-${scene || "scene"}.webm`;
 }
 
+let clipUrl = null; // the last clip's object URL (in the page's state), freed by the next clip
+
 /** Plays the current comparison from its start while recording it, then saves the clip; the
  * clip's facts go to `into` (for the page's state). */
 export async function saveClip(canvas, start, playing, into) {
   start();
   const blob = await recordCanvas(canvas, playing);
   const name = clipName();
-  Object.assign(into, { name, bytes: blob.size, type: blob.type, url: URL.createObjectURL(blob) });
+  if (clipUrl) URL.revokeObjectURL(clipUrl);
+  clipUrl = URL.createObjectURL(blob);
+  Object.assign(into, { name, bytes: blob.size, type: blob.type, url: clipUrl });
   saveBlob(blob, name);
 }

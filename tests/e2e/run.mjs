@@ -244,7 +244,13 @@ async function phyreChecks(context, name, r) {
   check((await page.evaluate(() => window.rpinState.phyre.gallery.template)) === "00001" && taskTiles === 100, `gallery: ArrowRight + Enter opens template 00001 (${taskTiles} tasks)`);
   await page.keyboard.press("ArrowDown");
   await page.keyboard.press("Enter");
-  await page.waitForFunction(() => !window.rpinState.phyre.gallery.open && /^00001:/.test(window.rpinState.phyre.taskId || ""), null, { timeout: 10000 }).catch(() => {});
+  // The link follows once the task has loaded, which can lag the choice on a busy machine.
+  await page
+    .waitForFunction(() => {
+      const id = window.rpinState.phyre.taskId || "";
+      return !window.rpinState.phyre.gallery.open && /^00001:/.test(id) && location.href.includes(`task=${encodeURIComponent(id)}`);
+    }, null, { timeout: 20000 })
+    .catch(() => {});
   const chosen = await page.evaluate(() => window.rpinState.phyre.taskId);
   check(/^00001:/.test(chosen) && chosen !== "00001:000" && page.url().includes(`task=${encodeURIComponent(chosen)}`), `gallery: ArrowDown + Enter opens task ${chosen} in the sandbox and the link`);
   check(errors.length === 0 && solveErrors.length === 0 && galleryErrors.length === 0, `PHYRE: no console errors ${[...errors, ...solveErrors, ...galleryErrors].join(" | ")}`);
