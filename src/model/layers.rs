@@ -179,12 +179,7 @@ impl Conv {
             .reshape([n, cin * hp * wp])
             .select(1, index)
             .reshape([n * oh * ow, ckk])
-            .matmul(
-                self.weight
-                    .clone()
-                    .permute([1, 2, 3, 0])
-                    .reshape([ckk, cout]),
-            )
+            .matmul(kernel_matrix(&self.weight))
             + self.bias.clone().unsqueeze::<2>();
         y.reshape([n, oh * ow, cout])
             .swap_dims(1, 2)
@@ -251,6 +246,17 @@ pub fn unrolled(weight: &Tensor<4>, pad: usize, p: usize) -> Tensor<2> {
         .reshape([cin * pp, cout * pp])
 }
 
+/// A conv kernel `[Cout, Cin, k, k]` as the matrix `[Cin*k*k, Cout]` that im2col patches
+/// multiply, contiguous (the reshape of the permuted view copies): a transposed view made the
+/// CPU backend's gemm repack the kernel on every call.
+fn kernel_matrix(weight: &Tensor<4>) -> Tensor<2> {
+    let [cout, cin, k, _] = weight.dims();
+    weight
+        .clone()
+        .permute([1, 2, 3, 0])
+        .reshape([cin * k * k, cout])
+}
+
 /// The linear part of a layer on flattened `(c, y, x)` states `[n, C*P*P]`.
 #[derive(Clone)]
 pub enum Kernel {
@@ -271,7 +277,7 @@ impl Kernel {
     /// A stride-1, size-preserving conv kernel `[Cout, Cin, k, k]` on `p x p` states; `unroll`
     /// as in `Conv::flat`.
     pub fn conv(weight: &Tensor<4>, pad: usize, p: usize, unroll: bool) -> Kernel {
-        let [cout, cin, k, _] = weight.dims();
+        let [_, cin, k, _] = weight.dims();
         if unroll && p * p <= k * k {
             return Kernel::Matrix(unrolled(weight, pad, p));
         }
@@ -300,12 +306,7 @@ impl Kernel {
                 TensorData::new(index, [len]),
                 &weight.device(),
             )),
-            // Contiguous `[Cin*k*k, Cout]` (the reshape of the permuted view copies): a
-            // transposed view made the CPU backend's gemm repack the kernel on every call.
-            w: weight
-                .clone()
-                .permute([1, 2, 3, 0])
-                .reshape([cin * k * k, cout]),
+            w: kernel_matrix(weight),
             p,
         }
     }

@@ -26,6 +26,9 @@ use crate::sim::SimError;
 /// Solved training samples per task unless a run asks for more.
 pub const DEFAULT_SOLVED_PER_TASK: usize = 4;
 
+/// Valid candidates searched per solved sample wanted.
+const ATTEMPTS_PER_SAMPLE: usize = 25;
+
 /// How a sample set is drawn. Stored in the cache, which is regenerated when they differ.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct GenSettings {
@@ -62,7 +65,7 @@ impl GenSettings {
     /// candidates (the default 4 among 100).
     pub fn set_samples_per_task(&mut self, n: usize) {
         self.solved_per_task = n;
-        self.attempts = 25 * n;
+        self.attempts = ATTEMPTS_PER_SAMPLE * n;
     }
 
     pub fn new(setup: &str, split: &str, frames: usize) -> Self {
@@ -72,7 +75,7 @@ impl GenSettings {
             max_tasks: 0,
             frames,
             solved_per_task: DEFAULT_SOLVED_PER_TASK,
-            attempts: 25 * DEFAULT_SOLVED_PER_TASK,
+            attempts: ATTEMPTS_PER_SAMPLE * DEFAULT_SOLVED_PER_TASK,
             seed: 0,
         }
     }
