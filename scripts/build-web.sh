@@ -8,6 +8,12 @@
 #                RPIN_WEB_GPU_OPT=1 is the faster build the tests use (its kernels run on the GPU
 #                either way; no wasm-opt); each opt-level keeps its own target folder.
 #                RPIN_WEB_GPU=0 skips the package.
+#   pkg/threads/ the CPU package on two to four threads (Web Workers sharing memory: rayon
+#                through wasm-bindgen-rayon), which the page runs instead of pkg/ where it is
+#                cross-origin isolated (www/serve.mjs sends the headers). It needs the nightly
+#                toolchain with rust-src (std rebuilt with atomics); where that is missing the
+#                package is skipped with a note and the page stays on one thread.
+#                RPIN_WEB_THREADS=0 skips it, RPIN_WEB_THREADS=1 fails without it.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
@@ -17,11 +23,12 @@ native=(env -u RUSTFLAGS)
 [ -z "${RUSTFLAGS+set}" ] || native=(env RUSTFLAGS="$RUSTFLAGS")
 export RUSTFLAGS="${RUSTFLAGS:-} -C target-feature=+simd128"
 
+cargo_extra=() # more cargo arguments for the next build
 build() { # out-dir features [VAR=value ...]
   local out=$1 features=$2
   shift 2
   env "$@" wasm-pack build --release --target web --no-typescript --mode no-install \
-    --out-dir "$out" -- --no-default-features --features "$features"
+    --out-dir "$out" -- --no-default-features --features "$features" ${cargo_extra[@]+"${cargo_extra[@]}"}
   rm -f "$out/package.json" "$out/README.md" "$out/.gitignore"
 }
 
@@ -70,10 +77,48 @@ else
   rm -rf pkg/webgpu
 fi
 
+threads=null
+want_threads="${RPIN_WEB_THREADS:-auto}"
+rm -rf pkg/threads
+if [ "$want_threads" != 0 ]; then
+  if rustup run nightly rustc --version >/dev/null 2>&1 &&
+    [ -d "$(rustup run nightly rustc --print sysroot)/lib/rustlib/src/rust/library" ]; then
+    # Shared, imported memory with its thread-local storage exported: what wasm-bindgen's
+    # thread support expects of the module.
+    link=""
+    for a in --shared-memory --max-memory=2147483648 --import-memory --export=__wasm_init_tls \
+      --export=__tls_size --export=__tls_align --export=__tls_base; do
+      link="$link -C link-arg=$a"
+    done
+    cargo_extra=(-Z build-std=panic_abort,std)
+    # Nightly moves: where it fails to build the package, the page still works on one thread.
+    if build pkg/threads web-threads RUSTUP_TOOLCHAIN=nightly \
+      RUSTFLAGS="$RUSTFLAGS -C target-feature=+atomics,+bulk-memory,+mutable-globals$link" \
+      CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}-threads" \
+      CARGO_PROFILE_RELEASE_LTO="${RPIN_WEB_LTO:-fat}" CARGO_PROFILE_RELEASE_CODEGEN_UNITS="${RPIN_WEB_CGU:-1}"; then
+      # The thread workers import the package by its directory, which only bundlers resolve.
+      sed -i "s|import('../../..')|import('../../../rpin.js')|" pkg/threads/snippets/wasm-bindgen-rayon-*/src/workerHelpers.js
+      grep -q "import('../../../rpin.js')" pkg/threads/snippets/wasm-bindgen-rayon-*/src/workerHelpers.js
+      threads='"pkg/threads"'
+    elif [ "$want_threads" = 1 ]; then
+      exit 1
+    else
+      rm -rf pkg/threads
+      echo "note: the threaded CPU package did not build on this nightly (above); the page runs on one thread"
+    fi
+    cargo_extra=()
+  elif [ "$want_threads" = 1 ]; then
+    echo "RPIN_WEB_THREADS=1 needs the nightly toolchain with rust-src (rustup component add rust-src --toolchain nightly)" >&2
+    exit 2
+  else
+    echo "note: no nightly toolchain with rust-src, so no threaded CPU package (the page runs on one thread)"
+  fi
+fi
+
 # Drop the wasm name sections (function names for stack traces: 0.3 MB on the CPU package, 6 MB
 # on the WebGPU one). RPIN_WEB_NAMES=1 keeps them.
 if [ "${RPIN_WEB_NAMES:-0}" != 1 ]; then
-  for f in pkg/rpin_bg.wasm pkg/webgpu/rpin_bg.wasm; do
+  for f in pkg/rpin_bg.wasm pkg/webgpu/rpin_bg.wasm pkg/threads/rpin_bg.wasm; do
     [ -f "$f" ] || continue
     node --input-type=module - "$f" <<'JS'
 import { readFileSync, writeFileSync } from "node:fs";
@@ -115,11 +160,12 @@ cat > pkg/build.json <<JSON
 {
   "version": "$(awk -F'"' '/^version/ {print $2; exit}' Cargo.toml)",
   "webgpu": $webgpu,
-  "wasm_bytes": {"cpu": $(size pkg/rpin_bg.wasm), "webgpu": $(size pkg/webgpu/rpin_bg.wasm)},
+  "threads": $threads,
+  "wasm_bytes": {"cpu": $(size pkg/rpin_bg.wasm), "webgpu": $(size pkg/webgpu/rpin_bg.wasm), "threads": $(size pkg/threads/rpin_bg.wasm)},
   "weights": {
     "simb": $simb_weights,
     "phyre": $(first weights/phyre.safetensors weights/phyre-small.safetensors weights/phyre-plan.safetensors)
   }
 }
 JSON
-echo "pkg/: $(size pkg/rpin_bg.wasm) bytes of wasm; pkg/webgpu/: $(size pkg/webgpu/rpin_bg.wasm)"
+echo "pkg/: $(size pkg/rpin_bg.wasm) bytes of wasm; pkg/webgpu/: $(size pkg/webgpu/rpin_bg.wasm); pkg/threads/: $(size pkg/threads/rpin_bg.wasm)"

@@ -14,6 +14,12 @@ fi
 
 rustup target list --installed | grep -q wasm32-unknown-unknown || rustup target add wasm32-unknown-unknown
 rustup component list --installed | grep -q clippy || rustup component add clippy rustfmt
+# The page's threaded CPU package rebuilds std with atomics, which needs nightly Rust and its
+# sources. Optional: scripts/build-web.sh skips that package without them.
+if ! rustup component list --toolchain nightly --installed 2>/dev/null | grep -q rust-src; then
+  rustup toolchain install nightly --profile minimal --component rust-src ||
+    echo "note: no nightly Rust with rust-src; the page will run on one thread"
+fi
 
 # wasm-bindgen-cli must match the wasm-bindgen version in Cargo.lock exactly.
 wb_version=$(awk '/^name = "wasm-bindgen"$/ {getline; gsub(/version = |"/, ""); print; exit}' Cargo.lock)

@@ -571,3 +571,7 @@ pub fn untrained_weights(preset: &str, seed: u32) -> Result<Vec<u8>, JsValue> {
     let mut m = Rpin::new(&cfg, seed as u64, &cpu_device()?).map_err(err)?;
     weights::save_bytes(&mut m, BTreeMap::new()).map_err(err)
 }
+
+/// Starts the thread pool of the threaded CPU package (`initThreadPool(n)` from JS).
+#[cfg(feature = "web-threads")]
+pub use wasm_bindgen_rayon::init_thread_pool;

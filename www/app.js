@@ -819,7 +819,10 @@ const backendInfo = { cpu: { ok: true }, webgpu: null };
 function showBackend() {
   const b = state.backend;
   let text = b === "webgpu" ? "WebGPU" : "CPU (wasm";
-  if (b === "cpu") text += S.info && S.info.simd ? " SIMD128)" : ")";
+  if (b === "cpu") {
+    const threads = S.info && S.info.threads > 1 ? `, ${S.info.threads} threads` : "";
+    text += `${S.info && S.info.simd ? " SIMD128" : ""}${threads})`;
+  }
   const a = backendInfo.webgpu && backendInfo.webgpu.adapter;
   if (b === "webgpu" && a) text += ` on ${a.description || a.vendor || "an adapter"}${a.fallback ? " (software)" : ""}`;
   $("stat-backend").textContent = text;
@@ -965,7 +968,7 @@ async function main() {
   state.backend = "cpu";
   setProgress(null);
   $("stat-model").textContent = `${info.config.name}, k=${info.historyFrames}, ${(info.weightsBytes / 1e6).toFixed(1)} MB weights`;
-  $("footer-info").textContent = `rpin ${info.version} · wasm ${(info.wasmBytes / 1e6).toFixed(2)} MB · SIMD128 ${info.simd ? "on" : "off"}`;
+  $("footer-info").textContent = `rpin ${info.version} · wasm ${(info.wasmBytes / 1e6).toFixed(2)} MB · SIMD128 ${info.simd ? "on" : "off"} · ${info.threads > 1 ? `${info.threads} threads` : "one thread"}`;
   const phyreTab = $("tab-phyre");
   phyreTab.disabled = !info.hasPhyre;
   phyreTab.title = info.hasPhyre ? "" : "The PHYRE sandbox is not part of this build yet";

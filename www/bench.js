@@ -1,6 +1,7 @@
 // Benchmark: 50 SimB (and 20 PHYRE, when available) predictions per backend; medians in
 // window.rpinBench = {simb_ms, phyre_ms, backend, backends: {cpu: {...}, webgpu: {...}}, ...}.
-// ?n=N sets the SimB runs, ?gpu_n=N the WebGPU runs of both models, ?backend=cpu skips WebGPU.
+// ?n=N sets the SimB runs, ?gpu_n=N the WebGPU runs of both models, ?backend=cpu skips WebGPU,
+// ?threads=0 runs the CPU on one thread where the threaded package would be used.
 import { Engine, manifest, webgpuAvailable } from "./client.js";
 
 const $ = (id) => document.getElementById(id);
@@ -26,8 +27,9 @@ async function main() {
   });
   const built0 = await manifest();
   const weightsUrl = () => params.get("weights") || (built0 && built0.weights && built0.weights.simb) || "./weights/simb.safetensors";
-  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
-  Object.assign(out, { version: info.version, simd: info.simd, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
+  // ?threads=0 keeps the CPU backend on one thread where the threaded package would run.
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: params.get("threads") !== "0" });
+  Object.assign(out, { version: info.version, simd: info.simd, threads: info.threads, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
   const gpuN = Number(params.get("gpu_n")) || 0; // 0: as many as on the CPU
   const backends = ["cpu"];
@@ -79,6 +81,8 @@ async function main() {
       }
     }
   }
+  // The first measured SimB prediction on the CPU (centres in px), to compare builds and threads.
+  out.cpu_first_simb = first.cpu ? Array.from(first.cpu) : null;
   if (first.cpu && first.webgpu) {
     out.webgpu_vs_cpu_max_px = Math.max(...first.cpu.map((v, i) => Math.abs(v - first.webgpu[i])));
   }

@@ -84,9 +84,12 @@ export async function resolveFile(urlPath) {
   return { file, size: st.size };
 }
 
+// Cross-origin isolation: the threaded CPU package needs shared memory (SharedArrayBuffer).
+const ISOLATION = { "Cross-Origin-Opener-Policy": "same-origin", "Cross-Origin-Embedder-Policy": "require-corp" };
+
 async function handle(req, res) {
   const send = (code, text) => {
-    res.writeHead(code, { "Content-Type": "text/plain; charset=utf-8", "Cache-Control": "no-store" });
+    res.writeHead(code, { "Content-Type": "text/plain; charset=utf-8", "Cache-Control": "no-store", ...ISOLATION });
     res.end(req.method === "HEAD" ? undefined : text + "\n");
   };
   if (req.method !== "GET" && req.method !== "HEAD") return send(405, "method not allowed");
@@ -108,6 +111,7 @@ async function handle(req, res) {
     "Content-Length": size,
     "Cache-Control": "no-cache",
     "X-Content-Type-Options": "nosniff",
+    ...ISOLATION,
   });
   if (req.method === "HEAD") return res.end();
   createReadStream(file)

@@ -2,7 +2,7 @@
 // page's thread only draws. Requests are {rid, op, args}; replies are {rid, ok, result | error}.
 // Unsolicited messages: {type: "progress", what, loaded, total}, {type: "panic", message}.
 
-import { median } from "./client.js";
+import { manifest, median } from "./client.js";
 
 let wasm = null; // the pkg module namespace
 let weightsBytes = null; // kept to load a second backend later
@@ -75,10 +75,19 @@ async function fetchWasm(url) {
 // Which wasm package this worker runs: "pkg" (CPU) or, say, "pkg/webgpu".
 const PKG = (new URL(self.location.href).searchParams.get("pkg") || "pkg").replace(/[^a-z0-9/_-]/gi, "");
 
-async function init({ weightsUrl, presetName }) {
+/** The package directory to run: the threaded CPU package where the build has one and the page
+ * is cross-origin isolated (shared memory needs both), else PKG. */
+async function packageDir(threads) {
+  if (PKG !== "pkg" || threads === false || !self.crossOriginIsolated) return PKG;
+  const built = await manifest();
+  return (built && built.threads) || PKG;
+}
+
+async function init({ weightsUrl, presetName, threads: wantThreads }) {
   preset = presetName || "simb";
-  const pkgUrl = new URL(`./${PKG}/rpin.js`, self.location.href).href;
-  const wasmHref = new URL(`./${PKG}/rpin_bg.wasm`, self.location.href).href;
+  const dir = (await packageDir(wantThreads)).replace(/[^a-z0-9/_-]/gi, "");
+  const pkgUrl = new URL(`./${dir}/rpin.js`, self.location.href).href;
+  const wasmHref = new URL(`./${dir}/rpin_bg.wasm`, self.location.href).href;
   const weightsHref = new URL(weightsUrl || "./weights/simb.safetensors", self.location.href).href;
   let mod;
   try {
@@ -97,6 +106,15 @@ async function init({ weightsUrl, presetName }) {
   });
   const weightsP = fetchBytes(weightsHref, "weights");
   const [wasmSize, wBytes] = await Promise.all([wasmP, weightsP]);
+  // Two threads already take the rollout's four slot networks and the backbone's two halves.
+  const threads = dir === PKG ? 1 : Math.max(1, Math.min(self.navigator.hardwareConcurrency || 1, 4));
+  if (threads > 1) {
+    try {
+      await mod.initThreadPool(threads);
+    } catch (e) {
+      throw new Error(`the threaded wasm package could not start its ${threads} threads: ${e.message ?? e}`);
+    }
+  }
   wasm = mod;
   wasm.setPanicListener((message) => {
     panicked = message;
@@ -122,6 +140,7 @@ async function init({ weightsUrl, presetName }) {
     simd: wasm.simdEnabled(),
     hasWebgpu: wasm.hasWebgpu(),
     wasmBytes: wasmSize,
+    threads,
     weightsBytes: wBytes.length,
     loadMs: performance.now() - t0,
     config: model.config,

@@ -1,7 +1,7 @@
 //! Leaf layers with the official PyTorch parameter layout, plus the parameter visitor that
 //! names every tensor exactly as the official `state_dict` does.
 
-use std::cell::RefCell;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use burn::tensor::activation::relu;
 use burn::tensor::module::{batch_norm_train, conv2d};
@@ -388,15 +388,21 @@ impl Lin {
 
 /// BatchNorm2d (eps 1e-5, momentum 0.1, PyTorch semantics: the running variance is updated with
 /// the unbiased batch variance). Running statistics change during a training forward, hence the
-/// cells.
+/// cells; mutexes, so that inference can share the backbone between threads.
 pub struct Bn {
     pub weight: Tensor<1>,
     pub bias: Tensor<1>,
-    pub running_mean: RefCell<Tensor<1>>,
-    pub running_var: RefCell<Tensor<1>>,
+    pub running_mean: Mutex<Tensor<1>>,
+    pub running_var: Mutex<Tensor<1>>,
 }
 
 pub const BN_EPS: f64 = 1e-5;
+
+/// A running statistic; a thread that panicked while holding one left a whole tensor behind, so
+/// a poisoned lock is still usable.
+pub fn stat(m: &Mutex<Tensor<1>>) -> MutexGuard<'_, Tensor<1>> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
 const BN_MOMENTUM: f64 = 0.1;
 
 impl Bn {
@@ -404,8 +410,8 @@ impl Bn {
         Bn {
             weight: leaf(Tensor::ones([c], device)),
             bias: leaf(Tensor::zeros([c], device)),
-            running_mean: RefCell::new(Tensor::zeros([c], device)),
-            running_var: RefCell::new(Tensor::ones([c], device)),
+            running_mean: Mutex::new(Tensor::zeros([c], device)),
+            running_var: Mutex::new(Tensor::ones([c], device)),
         }
     }
 
@@ -415,16 +421,13 @@ impl Bn {
             let count = (n * h * w) as f64;
             let (y, mean, var) = self.normalise_batch(x);
             let unbiased = var.mul_scalar(count / (count - 1.0).max(1.0));
-            let rm = self.running_mean.borrow().clone();
-            let rv = self.running_var.borrow().clone();
-            *self.running_mean.borrow_mut() =
-                rm.mul_scalar(1.0 - BN_MOMENTUM) + mean.mul_scalar(BN_MOMENTUM);
-            *self.running_var.borrow_mut() =
-                rv.mul_scalar(1.0 - BN_MOMENTUM) + unbiased.mul_scalar(BN_MOMENTUM);
+            let (mut rm, mut rv) = (stat(&self.running_mean), stat(&self.running_var));
+            *rm = rm.clone().mul_scalar(1.0 - BN_MOMENTUM) + mean.mul_scalar(BN_MOMENTUM);
+            *rv = rv.clone().mul_scalar(1.0 - BN_MOMENTUM) + unbiased.mul_scalar(BN_MOMENTUM);
             y
         } else {
-            let mean = self.running_mean.borrow().clone().detach();
-            let var = self.running_var.borrow().clone().detach();
+            let mean = stat(&self.running_mean).clone().detach();
+            let var = stat(&self.running_var).clone().detach();
             let scale = self.weight.clone() * var.add_scalar(BN_EPS).sqrt().recip();
             let shift = self.bias.clone() - mean * scale.clone();
             x * scale.reshape([1, c, 1, 1]) + shift.reshape([1, c, 1, 1])
@@ -448,12 +451,16 @@ impl Bn {
         v.tensor1(&join(prefix, "bias"), &mut self.bias, Kind::Param);
         v.tensor1(
             &join(prefix, "running_mean"),
-            self.running_mean.get_mut(),
+            self.running_mean
+                .get_mut()
+                .unwrap_or_else(PoisonError::into_inner),
             Kind::Buffer,
         );
         v.tensor1(
             &join(prefix, "running_var"),
-            self.running_var.get_mut(),
+            self.running_var
+                .get_mut()
+                .unwrap_or_else(PoisonError::into_inner),
             Kind::Buffer,
         );
     }
@@ -617,13 +624,13 @@ mod batch_norm_tests {
             (
                 "running_mean",
                 max_diff(
-                    &vec(bn1.running_mean.borrow().clone()),
+                    &vec(stat(&bn1.running_mean).clone()),
                     &vec(mean.reshape([c]).mul_scalar(0.1)),
                 ),
             ),
             (
                 "running_var",
-                max_diff(&vec(bn1.running_var.borrow().clone()), &vec(running_var)),
+                max_diff(&vec(stat(&bn1.running_var).clone()), &vec(running_var)),
             ),
             (
                 "dx",

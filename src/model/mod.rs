@@ -15,3 +15,18 @@ pub mod weights;
 
 pub use config::{Interaction, RpinConfig};
 pub use net::{Batch, Outputs, Rpin, Trace};
+
+/// `f` on every item, on rayon's threads where the build has them (native, and the threaded
+/// web package). At batch 1 the backend's ops are too small to split, but the history slots'
+/// interaction networks and the history frames' backbone passes are independent.
+pub(crate) fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync + Send) -> Vec<R> {
+    #[cfg(any(feature = "native", feature = "web-threads"))]
+    {
+        use rayon::prelude::*;
+        items.par_iter().map(f).collect()
+    }
+    #[cfg(not(any(feature = "native", feature = "web-threads")))]
+    {
+        items.iter().map(f).collect()
+    }
+}

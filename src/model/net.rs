@@ -337,7 +337,17 @@ impl Rpin {
     ) -> Tensor<4> {
         let [b, n, c, h, w] = batch.images.dims();
         let x = batch.images.clone().reshape([b * n, c, h, w]);
-        let feats = self.backbone.forward(x, train);
+        // Inference runs the frames through the backbone in parallel parts (BatchNorm uses its
+        // running statistics, so each frame's features do not depend on the others).
+        let feats = if train || x.device().is_autodiff() || b * n < 2 {
+            self.backbone.forward(x, train)
+        } else {
+            let (parts, backbone) = (x.chunk(2, 0), &self.backbone);
+            Tensor::cat(
+                super::par_map(&parts, |p| backbone.forward(p.clone(), false)),
+                0,
+            )
+        };
         let pooled = roi_align(
             feats.clone(),
             &batch.rois,
@@ -421,6 +431,8 @@ impl Rpin {
         let p = cfg.roi_pool_size;
         let f = d * p * p;
         let prepared = self.prepared(b * o);
+        // Autodiff records one graph, so training stays on one thread of ops.
+        let parallel = !device.is_autodiff();
         let init = self.encode_with(&prepared.roi2state, batch, train, trace.as_deref_mut());
         let pairs = self.pairs(batch, &device);
         // Slot t holds the flattened states [B*O, F] of history frame t.
@@ -440,11 +452,16 @@ impl Rpin {
         };
         let mut states = Vec::with_capacity(num_rollouts);
         for step in 0..num_rollouts {
-            let c: Vec<Tensor<2>> = slots
-                .iter()
-                .zip(&prepared.graph)
-                .map(|(s, g)| g.forward(s.clone(), b, &pairs))
-                .collect();
+            let c: Vec<Tensor<2>> = if parallel {
+                let work: Vec<_> = slots.iter().zip(&prepared.graph).collect();
+                super::par_map(&work, |(s, g)| g.forward((*s).clone(), b, &pairs))
+            } else {
+                slots
+                    .iter()
+                    .zip(&prepared.graph)
+                    .map(|(s, g)| g.forward(s.clone(), b, &pairs))
+                    .collect()
+            };
             if step == 0 {
                 if let Some(t) = trace.as_deref_mut() {
                     t.graph0 = Some(c[0].clone().reshape([b * o, d, p, p]));

@@ -547,9 +547,35 @@ async function run(name, flags, { expectBackend, benchN }) {
     await pb.screenshot({ path: join(out, `bench-${name}.png`), fullPage: true });
     check(benchErrors.length === 0, "bench: no console errors");
     await pb.close();
+    if (name === "cpu") await threadChecks(context, bench);
   } finally {
     await browser.close();
   }
+}
+
+/** The threaded CPU package, where the build has one: the bench ran on it (the server sends the
+ * isolation headers), on as many threads as the worker asks for, and predicts what one thread
+ * predicts. */
+async function threadChecks(context, bench) {
+  const built = JSON.parse(readFileSync(join(repo, "pkg", "build.json"), "utf8"));
+  if (!built.threads) {
+    check(process.env.CI !== "true", "threads: this build has no threaded CPU package (a failure under CI=true)");
+    return;
+  }
+  const p = await context.newPage();
+  const errors = watchConsole(p, "bench one thread");
+  await p.goto(`${server.url}bench.html?n=3&backend=cpu&threads=0`);
+  const cores = await p.evaluate(() => navigator.hardwareConcurrency || 1);
+  const want = Math.max(1, Math.min(cores, 4));
+  check(bench.threads === want, `threads: the bench ran on ${bench.threads} threads (${cores} cores, wanted ${want})`);
+  await p.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
+  const one = await p.evaluate(() => window.rpinBench);
+  const [a, b] = [bench.cpu_first_simb || [], one.cpu_first_simb || []];
+  const diff = a.length && a.length === b.length ? Math.max(...a.map((v, i) => Math.abs(v - b[i]))) : Infinity;
+  check(!one.error && one.threads === 1 && diff < 1e-3,
+    `threads: ${bench.threads} threads ${bench.simb_ms.toFixed(1)} ms, one thread ${one.simb_ms ? one.simb_ms.toFixed(1) : "-"} ms (n=3); predictions differ by ${diff} px`);
+  check(errors.length === 0, "bench on one thread: no console errors");
+  await p.close();
 }
 
 const server = await startServer().catch((e) => {
