@@ -30,3 +30,16 @@ pub(crate) fn par_map<T: Sync, R: Send>(items: &[T], f: impl Fn(&T) -> R + Sync 
         items.iter().map(f).collect()
     }
 }
+
+/// `f` on one of rayon's threads where the build has them: `par_map` inside it then forks from
+/// the pool instead of handing each part in from outside and waiting.
+pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    #[cfg(any(feature = "native", feature = "web-threads"))]
+    {
+        rayon::scope(|_| f())
+    }
+    #[cfg(not(any(feature = "native", feature = "web-threads")))]
+    {
+        f()
+    }
+}

@@ -3,7 +3,7 @@
 //! space.
 
 use burn::tensor::activation::{relu, sigmoid};
-use std::cell::RefCell;
+use std::sync::{Mutex, PoisonError};
 
 use burn::tensor::{Device, Tensor, TensorData};
 
@@ -26,7 +26,7 @@ pub struct Rpin {
     /// Inference only: roi2state and the interaction networks on flattened states, built on first use
     /// and dropped whenever weights are visited. Training rebuilds them every forward pass so
     /// that gradients reach the kernels.
-    prepared: RefCell<Option<Prepared>>,
+    prepared: Mutex<Option<Prepared>>,
 }
 
 /// Fewest state rows (batch x objects) for which unrolled convs beat convs.
@@ -265,14 +265,15 @@ impl Rpin {
             mask_decoder,
             seq_feature,
             seq_score,
-            prepared: RefCell::new(None),
+            prepared: Mutex::new(None),
         })
     }
 
     /// The layers on flattened states for a batch of `rows` states.
     fn prepared(&self, rows: usize) -> Prepared {
         let unroll = rows >= UNROLL_ROWS;
-        if let Some(p) = self.prepared.borrow().as_ref() {
+        let mut cache = self.prepared.lock().unwrap_or_else(PoisonError::into_inner);
+        if let Some(p) = cache.as_ref() {
             if p.unroll == unroll {
                 return p.clone();
             }
@@ -285,7 +286,7 @@ impl Rpin {
             predictor: self.predictor.flat(p, unroll),
         };
         if !self.device().is_autodiff() {
-            *self.prepared.borrow_mut() = Some(prepared.clone());
+            *cache = Some(prepared.clone());
         }
         prepared
     }
@@ -301,7 +302,10 @@ impl Rpin {
 
     /// Visits every tensor under its official `state_dict` name.
     pub fn visit(&mut self, v: &mut dyn Visitor) {
-        *self.prepared.get_mut() = None;
+        *self
+            .prepared
+            .get_mut()
+            .unwrap_or_else(PoisonError::into_inner) = None;
         self.backbone.visit("backbone", v);
         self.roi2state.visit("roi2state", v);
         for (j, g) in self.graph.iter_mut().enumerate() {
@@ -381,6 +385,22 @@ impl Rpin {
 
     /// The whole model: encode the k history frames, then roll out `num_rollouts` steps.
     pub fn forward(
+        &self,
+        batch: &Batch,
+        num_rollouts: usize,
+        train: bool,
+        trace: Option<&mut Trace>,
+    ) -> Result<Outputs, String> {
+        // Inference runs on the thread pool, so that its parallel parts fork from a pool thread
+        // instead of handing work in from outside each time.
+        if self.device().is_autodiff() {
+            self.run(batch, num_rollouts, train, trace)
+        } else {
+            super::in_pool(|| self.run(batch, num_rollouts, train, trace))
+        }
+    }
+
+    fn run(
         &self,
         batch: &Batch,
         num_rollouts: usize,
