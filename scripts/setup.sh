@@ -16,9 +16,14 @@ rustup target list --installed | grep -q wasm32-unknown-unknown || rustup target
 rustup component list --installed | grep -q clippy || rustup component add clippy rustfmt
 # The page's threaded CPU package rebuilds std with atomics, which needs nightly Rust and its
 # sources. Optional: scripts/build-web.sh skips that package without them.
-if ! rustup component list --toolchain nightly --installed 2>/dev/null | grep -q rust-src; then
+# An installed nightly only gets its own rust-src (installing over it would update it).
+if rustup run nightly rustc --version >/dev/null 2>&1; then
+  rustup component list --toolchain nightly --installed | grep -q rust-src ||
+    rustup component add rust-src --toolchain nightly ||
+    echo "note: no rust-src for nightly Rust; the page will run on one thread"
+else
   rustup toolchain install nightly --profile minimal --component rust-src ||
-    echo "note: no nightly Rust with rust-src; the page will run on one thread"
+    echo "note: no nightly Rust; the page will run on one thread"
 fi
 
 # wasm-bindgen-cli must match the wasm-bindgen version in Cargo.lock exactly.
