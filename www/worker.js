@@ -112,7 +112,9 @@ async function init({ weightsUrl, presetName, threads: wantThreads }) {
     try {
       await mod.initThreadPool(threads);
     } catch (e) {
-      throw new Error(`the threaded wasm package could not start its ${threads} threads: ${e.message ?? e}`);
+      // The one-thread package works wherever the page does.
+      console.warn(`the threaded wasm package could not start its ${threads} threads (${e.message ?? e}); running on one thread`);
+      return init({ weightsUrl, presetName, threads: false });
     }
   }
   wasm = mod;
