@@ -397,13 +397,13 @@ pub struct Bn {
 }
 
 pub const BN_EPS: f64 = 1e-5;
+const BN_MOMENTUM: f64 = 0.1;
 
 /// A running statistic; a thread that panicked while holding one left a whole tensor behind, so
 /// a poisoned lock is still usable.
 pub fn stat(m: &Mutex<Tensor<1>>) -> MutexGuard<'_, Tensor<1>> {
     m.lock().unwrap_or_else(PoisonError::into_inner)
 }
-const BN_MOMENTUM: f64 = 0.1;
 
 impl Bn {
     pub fn new(c: usize, device: &Device) -> Self {
