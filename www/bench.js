@@ -27,7 +27,6 @@ async function main() {
   });
   const built0 = await manifest();
   const weightsUrl = () => params.get("weights") || (built0 && built0.weights && built0.weights.simb) || "./weights/simb.safetensors";
-  // ?threads=0 keeps the CPU backend on one thread where the threaded package would run.
   const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: params.get("threads") !== "0" });
   Object.assign(out, { version: info.version, simd: info.simd, threads: info.threads, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;

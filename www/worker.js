@@ -75,10 +75,11 @@ async function fetchWasm(url) {
 // Which wasm package this worker runs: "pkg" (CPU) or, say, "pkg/webgpu".
 const PKG = (new URL(self.location.href).searchParams.get("pkg") || "pkg").replace(/[^a-z0-9/_-]/gi, "");
 
-/** The package directory to run: the threaded CPU package where the build has one and the page
- * is cross-origin isolated (shared memory needs both), else PKG. */
+/** The package directory to run: the threaded CPU package where the build has one, the page is
+ * cross-origin isolated (shared memory needs both) and there are two cores or more, else PKG. */
 async function packageDir(threads) {
-  if (PKG !== "pkg" || threads === false || !self.crossOriginIsolated) return PKG;
+  const cores = self.navigator.hardwareConcurrency || 1;
+  if (PKG !== "pkg" || threads === false || !self.crossOriginIsolated || cores < 2) return PKG;
   const built = await manifest();
   return (built && built.threads) || PKG;
 }
@@ -107,7 +108,7 @@ async function init({ weightsUrl, presetName, threads: wantThreads }) {
   const weightsP = fetchBytes(weightsHref, "weights");
   const [wasmSize, wBytes] = await Promise.all([wasmP, weightsP]);
   // Two threads already take the rollout's four slot networks and the backbone's two halves.
-  const threads = dir === PKG ? 1 : Math.max(1, Math.min(self.navigator.hardwareConcurrency || 1, 4));
+  const threads = dir === PKG ? 1 : Math.min(self.navigator.hardwareConcurrency, 4);
   if (threads > 1) {
     try {
       await mod.initThreadPool(threads);

@@ -567,7 +567,7 @@ async function threadChecks(context, bench) {
   const errors = watchConsole(p, "bench one thread");
   await p.goto(`${server.url}bench.html?n=3&backend=cpu&threads=0`);
   const cores = await p.evaluate(() => navigator.hardwareConcurrency || 1);
-  const want = Math.max(1, Math.min(cores, 4));
+  const want = cores < 2 ? 1 : Math.min(cores, 4);
   check(bench.threads === want, `threads: the bench ran on ${bench.threads} threads (${cores} cores, wanted ${want})`);
   await p.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
   const one = await p.evaluate(() => window.rpinBench);
