@@ -27,8 +27,9 @@ cargo_extra=() # more cargo arguments for the next build
 build() { # out-dir features [VAR=value ...]
   local out=$1 features=$2
   shift 2
+  # `|| return`: inside an `if`, set -e would not stop at a failed build.
   env "$@" wasm-pack build --release --target web --no-typescript --mode no-install \
-    --out-dir "$out" -- --no-default-features --features "$features" ${cargo_extra[@]+"${cargo_extra[@]}"}
+    --out-dir "$out" -- --no-default-features --features "$features" ${cargo_extra[@]+"${cargo_extra[@]}"} || return
   rm -f "$out/package.json" "$out/README.md" "$out/.gitignore"
 }
 
