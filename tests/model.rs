@@ -394,3 +394,27 @@ fn saturated_success_probability_keeps_the_gradient_finite() {
         );
     }
 }
+
+/// A training checkpoint given as weights: the message names a few problems, counts the rest
+/// and says what the file is and how to get its weights.
+#[test]
+fn checkpoint_given_as_weights_gets_a_short_message_naming_it() {
+    let mut t = simb_tensors();
+    let names: Vec<String> = t.keys().cloned().collect();
+    for n in names {
+        let v = t[&n].clone();
+        t.insert(format!("adam_m/{n}"), v.clone());
+        t.insert(format!("adam_v/{n}"), v);
+    }
+    let mut m = Rpin::new(&RpinConfig::simb(), 0, &Device::flex()).unwrap();
+    let e = load_into(&mut m, t).unwrap_err();
+    let text = e.to_string();
+    let problems = mismatch(e).len();
+    assert!(problems > 100, "{problems}");
+    assert!(
+        text.contains(&format!("and {} more", problems - 5)),
+        "{text}"
+    );
+    assert!(text.contains("rpin model export --checkpoint"), "{text}");
+    assert!(text.len() < 1000, "{} bytes: {text}", text.len());
+}

@@ -24,12 +24,27 @@ pub enum WeightsError {
     /// Not a weights file at all, or cut short.
     #[error("unreadable weights: {0}")]
     Unreadable(String),
-    /// Readable, but does not fit the model: every missing, unexpected or mis-shaped tensor.
-    #[error("weights do not fit the model ({} problems): {}", .0.len(), .0.join("; "))]
+    /// Readable, but does not fit the model: every missing, unexpected or mis-shaped tensor
+    /// (the message names the first few).
+    #[error("weights do not fit the model ({} problems): {}", .0.len(), first_problems(.0))]
     Mismatch(Vec<String>),
     /// An rpin file made for another configuration.
     #[error("weights for another model: {0}")]
     WrongConfig(String),
+}
+
+/// The first problems of a mismatch, and how many more; a training checkpoint (Adam's moments
+/// beside the weights) is named as such, with the command that writes its weights.
+fn first_problems(problems: &[String]) -> String {
+    const SHOWN: usize = 5;
+    let mut text = problems[..problems.len().min(SHOWN)].join("; ");
+    if problems.len() > SHOWN {
+        text += &format!("; and {} more", problems.len() - SHOWN);
+    }
+    if problems.iter().any(|p| p.contains("tensor adam_m/")) {
+        text += ". This looks like a training checkpoint: `rpin model export --checkpoint FILE --out WEIGHTS` writes its weights";
+    }
+    text
 }
 
 pub type TensorMap = HashMap<String, HostTensor>;
