@@ -153,6 +153,7 @@ rpin plan --config phyrexyz --weights {d}/phyre.safetensors => phyrexyz
 rpin plan --config simb --weights {d}/simb.safetensors --batch 0 => --batch
 rpin plan --config simb --weights {d}/simb.safetensors --tasks 0 => --tasks
 rpin plan --config simb --weights {d}/corrupt.safetensors => checksum
+rpin eval --config simb-small --weights {d}/run/checkpoint.safetensors --videos 1 => rpin model export --checkpoint
 rpin plan --config phyre --weights {d}/simb.safetensors --tasks 1 => not a PHYRE one
 rpin plan --config phyre --weights {d}/phyre.safetensors --tasks 1 --results {d}/keep.json => keep.json
 rpin plan --config phyre --weights {d}/phyre.safetensors --tasks 1 --resume => --results

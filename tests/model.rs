@@ -395,10 +395,9 @@ fn saturated_success_probability_keeps_the_gradient_finite() {
     }
 }
 
-/// A training checkpoint given as weights: the message names a few problems, counts the rest
-/// and says what the file is and how to get its weights.
+/// A mismatch with many problems: the message names a few and counts the rest.
 #[test]
-fn checkpoint_given_as_weights_gets_a_short_message_naming_it() {
+fn a_long_mismatch_names_a_few_problems_and_counts_the_rest() {
     let mut t = simb_tensors();
     let names: Vec<String> = t.keys().cloned().collect();
     for n in names {
@@ -415,6 +414,5 @@ fn checkpoint_given_as_weights_gets_a_short_message_naming_it() {
         text.contains(&format!("and {} more", problems - 5)),
         "{text}"
     );
-    assert!(text.contains("rpin model export --checkpoint"), "{text}");
     assert!(text.len() < 1000, "{} bytes: {text}", text.len());
 }

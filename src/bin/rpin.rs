@@ -503,7 +503,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
 }
 
 fn load_weights(path: &Path, cfg: &RpinConfig, device: &Device) -> Result<Rpin, String> {
-    rpin::model::weights::load_file_for(path, cfg, device).map_err(|e| io_err(path, e))
+    rpin::model::weights::load_file_for(path, cfg, device).map_err(|e| {
+        let mut message = io_err(path, e);
+        if rpin::train::checkpoint::is_checkpoint(path) {
+            message += ". It is a training checkpoint: `rpin model export --checkpoint FILE --out WEIGHTS` writes its weights";
+        }
+        message
+    })
 }
 
 fn main() -> ExitCode {

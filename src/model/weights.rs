@@ -33,16 +33,12 @@ pub enum WeightsError {
     WrongConfig(String),
 }
 
-/// The first problems of a mismatch, and how many more; a training checkpoint (Adam's moments
-/// beside the weights) is named as such, with the command that writes its weights.
+/// The first problems of a mismatch, and how many more.
 fn first_problems(problems: &[String]) -> String {
     const SHOWN: usize = 5;
     let mut text = problems[..problems.len().min(SHOWN)].join("; ");
     if problems.len() > SHOWN {
         text += &format!("; and {} more", problems.len() - SHOWN);
-    }
-    if problems.iter().any(|p| p.contains("tensor adam_m/")) {
-        text += ". This looks like a training checkpoint: `rpin model export --checkpoint FILE --out WEIGHTS` writes its weights";
     }
     text
 }

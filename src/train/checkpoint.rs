@@ -13,6 +13,17 @@ use crate::io::{err, read, write_atomic};
 use crate::model::weights::{export, load_into, read_safetensors, write_safetensors};
 use crate::model::Rpin;
 
+/// The `format` metadata entry that marks a training checkpoint.
+const FORMAT: &str = "rpin-checkpoint-v1";
+
+/// Whether `path` is a readable training checkpoint (for a hint where weights were expected).
+pub fn is_checkpoint(path: &Path) -> bool {
+    read(path)
+        .ok()
+        .and_then(|bytes| read_safetensors(&bytes).ok())
+        .is_some_and(|(_, meta)| meta.get("format").map(String::as_str) == Some(FORMAT))
+}
+
 pub struct Loaded {
     pub step: u64,
     pub elapsed_secs: f64,
@@ -30,7 +41,7 @@ pub fn save(
     let mut tensors = export(model);
     tensors.extend(adam.export());
     let mut meta = BTreeMap::new();
-    meta.insert("format".into(), "rpin-checkpoint-v1".into());
+    meta.insert("format".into(), FORMAT.into());
     meta.insert("step".into(), step.to_string());
     meta.insert("adam_t".into(), adam.t.to_string());
     meta.insert("elapsed_secs".into(), format!("{elapsed_secs}"));
@@ -50,7 +61,7 @@ pub fn load(
 ) -> Result<Loaded, String> {
     let bytes = read(path)?;
     let (mut tensors, meta) = read_safetensors(&bytes).map_err(|e| err(path, e))?;
-    if meta.get("format").map(String::as_str) != Some("rpin-checkpoint-v1") {
+    if meta.get("format").map(String::as_str) != Some(FORMAT) {
         return Err(format!(
             "{} is not an rpin training checkpoint",
             path.display()
