@@ -472,15 +472,12 @@ impl Rpin {
         };
         let mut states = Vec::with_capacity(num_rollouts);
         for step in 0..num_rollouts {
+            let work: Vec<_> = slots.iter().zip(&prepared.graph).collect();
+            let slot_net = |(s, g): &(&Tensor<2>, &PreparedNet)| g.forward((*s).clone(), b, &pairs);
             let c: Vec<Tensor<2>> = if parallel {
-                let work: Vec<_> = slots.iter().zip(&prepared.graph).collect();
-                super::par_map(&work, |(s, g)| g.forward((*s).clone(), b, &pairs))
+                super::par_map(&work, slot_net)
             } else {
-                slots
-                    .iter()
-                    .zip(&prepared.graph)
-                    .map(|(s, g)| g.forward(s.clone(), b, &pairs))
-                    .collect()
+                work.iter().map(slot_net).collect()
             };
             if step == 0 {
                 if let Some(t) = trace.as_deref_mut() {
