@@ -961,7 +961,7 @@ async function main() {
   const t0 = performance.now();
   setProgress({ frac: 0, text: "Starting the compute worker…" });
   buildInfo = await manifest();
-  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb" });
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: buildInfo && buildInfo.threads });
   buildInfo = buildInfo || { webgpu: info.hasWebgpu ? "pkg" : null };
   S.info = info;
   state.timings.initMs = performance.now() - t0;

@@ -27,7 +27,7 @@ async function main() {
   });
   const built0 = await manifest();
   const weightsUrl = () => params.get("weights") || (built0 && built0.weights && built0.weights.simb) || "./weights/simb.safetensors";
-  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: params.get("threads") !== "0" });
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: params.get("threads") !== "0" && built0 && built0.threads });
   Object.assign(out, { version: info.version, simd: info.simd, threads: info.threads, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
   const gpuN = Number(params.get("gpu_n")) || 0; // 0: as many as on the CPU

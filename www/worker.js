@@ -2,7 +2,7 @@
 // page's thread only draws. Requests are {rid, op, args}; replies are {rid, ok, result | error}.
 // Unsolicited messages: {type: "progress", what, loaded, total}, {type: "panic", message}.
 
-import { manifest, median } from "./client.js";
+import { median } from "./client.js";
 
 let wasm = null; // the pkg module namespace
 let weightsBytes = null; // kept to load a second backend later
@@ -75,18 +75,18 @@ async function fetchWasm(url) {
 // Which wasm package this worker runs: "pkg" (CPU) or, say, "pkg/webgpu".
 const PKG = (new URL(self.location.href).searchParams.get("pkg") || "pkg").replace(/[^a-z0-9/_-]/gi, "");
 
-/** The package directory to run: the threaded CPU package where the build has one, the page is
- * cross-origin isolated (shared memory needs both) and there are two cores or more, else PKG. */
-async function packageDir(threads) {
+/** The package directory to run: `threads` (the build's threaded CPU package, from the page's
+ * manifest) where the page is cross-origin isolated (shared memory needs it) and there are two
+ * cores or more, else PKG. */
+function packageDir(threads) {
   const cores = self.navigator.hardwareConcurrency || 1;
-  if (PKG !== "pkg" || threads === false || !self.crossOriginIsolated || cores < 2) return PKG;
-  const built = await manifest();
-  return (built && built.threads) || PKG;
+  if (PKG !== "pkg" || !threads || !self.crossOriginIsolated || cores < 2) return PKG;
+  return threads;
 }
 
-async function init({ weightsUrl, presetName, threads: wantThreads }) {
+async function init({ weightsUrl, presetName, threads: threadsPkg }) {
   preset = presetName || "simb";
-  const dir = (await packageDir(wantThreads)).replace(/[^a-z0-9/_-]/gi, "");
+  const dir = packageDir(threadsPkg).replace(/[^a-z0-9/_-]/gi, "");
   const pkgUrl = new URL(`./${dir}/rpin.js`, self.location.href).href;
   const wasmHref = new URL(`./${dir}/rpin_bg.wasm`, self.location.href).href;
   const weightsHref = new URL(weightsUrl || "./weights/simb.safetensors", self.location.href).href;
@@ -115,7 +115,7 @@ async function init({ weightsUrl, presetName, threads: wantThreads }) {
     } catch (e) {
       // The one-thread package works wherever the page does.
       console.warn(`the threaded wasm package could not start its ${threads} threads (${e.message ?? e}); running on one thread`);
-      return init({ weightsUrl, presetName, threads: false });
+      return init({ weightsUrl, presetName, threads: null });
     }
   }
   wasm = mod;
