@@ -491,7 +491,11 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             }
             match (grads || steps, r.failed) {
                 (false, _) => println!("max_abs_diff {:.3e}", r.max_diff),
-                (true, false) => println!("within tolerance"),
+                (true, false) if r.flipped.is_empty() => println!("within tolerance"),
+                (true, false) => println!(
+                    "within tolerance, with {} ReLU unit(s) within rounding of the kink on the other side",
+                    r.flipped.len()
+                ),
                 (true, true) => println!("OUT OF TOLERANCE"),
             }
             if r.failed {

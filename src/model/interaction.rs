@@ -9,7 +9,7 @@
 
 use std::ops::Range;
 
-use burn::tensor::activation::relu;
+use super::kinks::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::config::Interaction;

@@ -7,6 +7,7 @@ pub mod backbone;
 pub mod batch_norm;
 pub mod config;
 pub mod interaction;
+pub mod kinks;
 pub mod layers;
 pub mod loss;
 pub mod net;

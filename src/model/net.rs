@@ -2,14 +2,15 @@
 //! history slot, predictor, and the box / mask / success heads. The rollout stays in feature
 //! space.
 
-use burn::tensor::activation::{relu, sigmoid};
 use std::sync::{Mutex, PoisonError};
 
+use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::backbone::Hourglass;
 use super::config::RpinConfig;
 use super::interaction::{InterNet, Pairs, PreparedNet};
+use super::kinks::relu;
 use super::layers::{chain, join, Conv, ConvRelu, FlatLayer, Init, Lin, Visitor};
 use super::roi_align::{roi_align, Roi};
 
