@@ -68,6 +68,27 @@ pub fn action(s: &str) -> Result<crate::sim::phyre::Action, String> {
     }
 }
 
+/// One sandbox setting `NAME=VALUE` (a field of [`crate::sim::phyre::SimParams`]), checked by
+/// setting it on the defaults.
+pub fn sim_setting(s: &str) -> Result<(String, String), String> {
+    let (name, value) = s
+        .split_once('=')
+        .ok_or_else(|| format!("sim setting {s:?} must be NAME=VALUE"))?;
+    crate::sim::phyre::SimParams::default()
+        .set(name, value)
+        .map_err(|e| e.to_string())?;
+    Ok((name.to_string(), value.to_string()))
+}
+
+/// The sandbox's default settings with `settings` applied in order.
+pub fn sim_params(settings: &[(String, String)]) -> Result<crate::sim::phyre::SimParams, String> {
+    let mut p = crate::sim::phyre::SimParams::default();
+    for (name, value) in settings {
+        p.set(name, value).map_err(|e| e.to_string())?;
+    }
+    Ok(p)
+}
+
 fn int(s: &str) -> Result<u64, String> {
     s.trim()
         .parse::<u64>()

@@ -766,6 +766,10 @@ fn cli_bad_input_exits_2_with_one_line() {
         "render phyre --task 00000:000 --action 0.5,0.5 --out OUT",
         "render phyre --task 00000:000 --action 0.5,0.5,0.5 --frame 99 --out OUT",
         "phyre-agree --labels /nonexistent/labels.json",
+        "phyre-agree --labels /nonexistent/labels.json --sim no_such_setting=1",
+        "phyre-agree --labels /nonexistent/labels.json --sim contact_damping_ratio=NaN",
+        "phyre-agree --labels /nonexistent/labels.json --sim island_sleep",
+        "bench sim --sim num_solver_iterations=two",
     ] {
         let args: Vec<&str> = line
             .split_whitespace()
@@ -777,6 +781,58 @@ fn cli_bad_input_exits_2_with_one_line() {
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
         assert!(err.starts_with("rpin: error: "), "{err}");
     }
+}
+
+/// The green ball of 00016:399 under action 23: (x, y, angle) per step, in pixels and radians.
+fn green_ball_path(settings: &[(&str, &str)]) -> Vec<(f64, f64, f64)> {
+    let mut params = SimParams::default();
+    for (k, v) in settings {
+        params.set(k, v).unwrap();
+    }
+    let task = load_tasks().unwrap().get("00016:399").unwrap();
+    let out = phyre::simulate_with(task, Some(default_actions()[23]), 1, true, &params).unwrap();
+    let g = task.goal.body1;
+    out.frames
+        .iter()
+        .map(|f| (f.bodies[g].x, f.bodies[g].y, f.bodies[g].angle))
+        .collect()
+}
+
+/// How fast the ball spins for how fast it moves (1 when rolling without slipping), steps
+/// 120-140: on the 50-degree ramp, before it meets the red ball.
+fn rolling_ratio(path: &[(f64, f64, f64)]) -> f64 {
+    let radius = 5.5;
+    let (a, b) = (path[120], path[140]);
+    let distance = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
+    (b.2 - a.2).abs() * radius / distance
+}
+
+/// The cause of template 00016's false solutions: with rapier's one substep per 1/60 s a ball
+/// rolling down a ramp slips, more the faster it spins (Box2D's rolls: 1.003 on this case), so
+/// it meets the red ball with too little spin. Two substeps with the step's gravity added
+/// before them roll it without slipping and keep Box2D's free fall.
+#[test]
+fn two_substeps_with_gravity_before_the_step_roll_without_slipping_and_fall_as_box2d() {
+    let one = green_ball_path(&[]);
+    let two = green_ball_path(&[
+        ("num_solver_iterations", "2"),
+        ("gravity_before_step", "true"),
+    ]);
+    let plain_two = green_ball_path(&[("num_solver_iterations", "2")]);
+    // Falling onto the ramp (steps 0-14): the same semi-implicit Euler step as Box2D's.
+    for t in 0..15 {
+        assert!(
+            (one[t].1 - two[t].1).abs() < 1e-3,
+            "step {t}: {:?} {:?}",
+            one[t],
+            two[t]
+        );
+    }
+    // Rapier's own per-substep gravity falls short of it by g dt^2 / 4 per step.
+    assert!((one[14].1 - plain_two[14].1).abs() > 0.03);
+    let (r1, r2) = (rolling_ratio(&one), rolling_ratio(&two));
+    assert!(r1 < 0.993, "one substep slips: {r1}");
+    assert!((r2 - 1.0).abs() < 0.002, "two substeps roll: {r2}");
 }
 
 #[test]

@@ -51,6 +51,10 @@ enum Cmd {
         /// Print every disagreeing (task, action) and every trajectory's errors.
         #[arg(long)]
         verbose: bool,
+        /// A sandbox setting NAME=VALUE instead of its default (a `SimParams` field, e.g.
+        /// num_solver_iterations=2). May be repeated.
+        #[arg(long = "sim", value_parser = rpin::cli::sim_setting)]
+        sim: Vec<(String, String)>,
     },
     /// Check the port against an official parity fixture folder.
     Parity {
@@ -231,6 +235,9 @@ enum BenchCmd {
         /// Seconds per sandbox, in (0, 3600].
         #[arg(long, default_value_t = 3.0, value_parser = rpin::cli::positive::<3600>, allow_negative_numbers = true)]
         secs: f64,
+        /// A PHYRE sandbox setting NAME=VALUE instead of its default. May be repeated.
+        #[arg(long = "sim", value_parser = rpin::cli::sim_setting)]
+        sim: Vec<(String, String)>,
     },
     /// Batch-1 prediction timings for SimB (k=4, T=20) and PHYRE (k=1, T=10).
     Model {
@@ -333,6 +340,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             templates,
             trajectories,
             verbose,
+            sim,
         } => {
             use rpin::eval::agree;
             let bytes = rpin::io::read(&labels)?;
@@ -361,7 +369,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             for (t, p) in traj.iter().zip(&trajectories) {
                 agree::check_trajectories(tasks, t).map_err(|e| io_err(p, e))?;
             }
-            let params = rpin::sim::phyre::SimParams::default();
+            let params = rpin::cli::sim_params(&sim)?;
             let res = agree::agree_all(tasks, &l, &params).map_err(|e| e.to_string())?;
             if verbose {
                 for r in &res {
@@ -385,13 +393,13 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             }
             println!("{}", agree::report(&res));
         }
-        Cmd::Bench(BenchCmd::Sim { secs }) => {
+        Cmd::Bench(BenchCmd::Sim { secs, sim }) => {
+            let params = rpin::cli::sim_params(&sim)?;
             println!(
                 "simb_videos_per_s {:.1}",
                 rpin::bench::simb_videos_per_sec(secs)
             );
-            let r = rpin::bench::phyre::bench_sim(1000, &rpin::sim::phyre::SimParams::default())
-                .map_err(|e| e.to_string())?;
+            let r = rpin::bench::phyre::bench_sim(1000, &params).map_err(|e| e.to_string())?;
             println!("{r}");
         }
         Cmd::Bench(BenchCmd::Model { reps, device }) => {

@@ -32,6 +32,13 @@
 //! sleeping done here instead (a group of touching bodies, all still for 0.5 s,
 //! stops until an awake body touches it), with an exact early exit once the
 //! whole world sleeps.
+//!
+//! Known gap: in one substep a ball rolling down a ramp slips, the more the
+//! faster it spins (spin over speed 0.984 at 73 px/s on 00016:399, where
+//! Box2D's rolls at 1.003), so it reaches what it hits with too little spin.
+//! Two substeps roll it (0.999); `gravity_before_step` then keeps Box2D's free
+//! fall. Both together cost 0.65x the speed and move the agreement figures
+//! (`rpin phyre-agree --sim`), so they are not the defaults.
 
 pub mod action;
 pub mod tasks;

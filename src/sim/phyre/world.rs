@@ -153,6 +153,10 @@ pub struct SimParams {
     /// `freeze_time` stops until an awake body touches it, even while other
     /// bodies move elsewhere (`b2Island::Solve`; `b2World::Solve` wakes it).
     pub island_sleep: bool,
+    /// Add gravity's whole 1/60 s velocity to every awake dynamic body before the step, as
+    /// Box2D's `b2Island::Solve` does, instead of rapier's per-substep gravity: with
+    /// substeps, free fall then still follows Box2D's one semi-implicit Euler step.
+    pub gravity_before_step: bool,
 }
 
 impl Default for SimParams {
@@ -196,6 +200,7 @@ impl Default for SimParams {
             friction_in_bias_pass: true,
             dynamic_speculative: false,
             island_sleep: true,
+            gravity_before_step: false,
         }
     }
 }
@@ -204,7 +209,13 @@ impl SimParams {
     /// Set one field by name (for tuning from the CLI): `name=value`.
     pub fn set(&mut self, name: &str, value: &str) -> Result<(), SimError> {
         let bad = || SimError::BadArgument(format!("bad value {value:?} for {name}"));
-        let f = || value.parse::<f32>().map_err(|_| bad());
+        let f = || {
+            value
+                .parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(bad)
+        };
         let u = || value.parse::<usize>().map_err(|_| bad());
         let b = || value.parse::<bool>().map_err(|_| bad());
         match name {
@@ -236,6 +247,7 @@ impl SimParams {
             "restitution_velocity_threshold" => self.restitution_velocity_threshold = f()?,
             "allow_fast_rotation" => self.allow_fast_rotation = b()?,
             "island_sleep" => self.island_sleep = b()?,
+            "gravity_before_step" => self.gravity_before_step = b()?,
             "friction_in_bias_pass" => self.friction_in_bias_pass = b()?,
             "dynamic_speculative" => self.dynamic_speculative = b()?,
             _ => {
@@ -443,7 +455,11 @@ impl PhyreWorld {
         params: &SimParams,
     ) -> Result<PhyreWorld, SimError> {
         let mut world = PhysicsWorld::new();
-        world.gravity = Vector::new(0.0, box2d::GRAVITY);
+        world.gravity = if params.gravity_before_step {
+            Vector::ZERO
+        } else {
+            Vector::new(0.0, box2d::GRAVITY)
+        };
         world.integration_parameters = params.integration_parameters();
         let mut handles = Vec::with_capacity(bodies.len());
         let mut dynamic = Vec::new();
@@ -538,7 +554,12 @@ impl PhyreWorld {
         let angles = bodies.iter().map(|b| b.angle as f32 as f64).collect();
         let hooks = RestitutionThreshold {
             threshold: params.restitution_velocity_threshold,
-            gravity_dt: Vector::new(0.0, box2d::GRAVITY / FPS as f32),
+            // Velocities already hold this step's gravity when it is added before the step.
+            gravity_dt: if params.gravity_before_step {
+                Vector::ZERO
+            } else {
+                Vector::new(0.0, box2d::GRAVITY / FPS as f32)
+            },
             dynamic_speculative: params.dynamic_speculative,
         };
         let still = vec![0.0; dynamic.len()];
@@ -569,6 +590,16 @@ impl PhyreWorld {
     pub fn step(&mut self) {
         if self.params.island_sleep {
             self.wake_touched();
+        }
+        if self.params.gravity_before_step {
+            let dv = Vector::new(0.0, box2d::GRAVITY / FPS as f32);
+            for (k, h) in self.dynamic.iter().enumerate() {
+                if self.asleep[k].is_none() {
+                    let rb = &mut self.world.bodies[*h];
+                    let v = rb.linvel();
+                    rb.set_linvel(v + dv, false);
+                }
+            }
         }
         if self.params.uses_hook() {
             self.world.step_with_events(&self.hooks, &());
