@@ -370,6 +370,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                 agree::check_trajectories(tasks, t).map_err(|e| io_err(p, e))?;
             }
             let params = rpin::cli::sim_params(&sim)?;
+            print_sim_settings(&sim);
             let res = agree::agree_all(tasks, &l, &params).map_err(|e| e.to_string())?;
             if verbose {
                 for r in &res {
@@ -395,6 +396,7 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
         Cmd::Bench(BenchCmd::Sim { secs, sim }) => {
             let params = rpin::cli::sim_params(&sim)?;
+            print_sim_settings(&sim);
             println!(
                 "simb_videos_per_s {:.1}",
                 rpin::bench::simb_videos_per_sec(secs)
@@ -512,6 +514,14 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Names the sandbox settings a run changed, so its figures say what they measured.
+fn print_sim_settings(sim: &[(String, String)]) {
+    if !sim.is_empty() {
+        let s: Vec<String> = sim.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        println!("sim settings: {}", s.join(" "));
+    }
 }
 
 fn load_weights(path: &Path, cfg: &RpinConfig, device: &Device) -> Result<Rpin, String> {
