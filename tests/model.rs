@@ -53,8 +53,8 @@ fn simb_parity_fixture_matches_official_outputs() {
 }
 
 /// One official training step's gradients on the CPU backend (SimB). The PHYRE folders' gradients
-/// and the three-step fixtures are within the fixture's tolerance on LibTorch (README: Devices);
-/// on burn-flex they are not (see the next test).
+/// are within the fixture's tolerance on burn-flex only with one ReLU unit at its kink on
+/// PyTorch's side (see the next test).
 #[test]
 fn official_simb_gradients_match() {
     let Some(d) = shared("simb_seed0") else {
@@ -73,8 +73,8 @@ fn official_simb_gradients_match() {
 
 /// On burn-flex the PHYRE gradients are outside the fixture's tolerance because one ReLU unit of
 /// the rollout lies 1e-6 from its kink, on the other side from PyTorch's: the check must find
-/// that unit and, with it on PyTorch's side, come within a few percent of the tolerance (the
-/// worst ratio falls from 17 to 1.04). A wrong backward pass would not be mended by one unit.
+/// that unit and, with it on PyTorch's side, come within the tolerance (the worst ratio falls
+/// from 17 to 0.98 here). A wrong backward pass would not be mended by one unit.
 #[test]
 fn phyre_gradients_differ_from_official_only_by_a_unit_at_its_kink() {
     let Some(d) = shared("phyre_seed0") else {
@@ -84,18 +84,18 @@ fn phyre_gradients_differ_from_official_only_by_a_unit_at_its_kink() {
     for l in &r.lines {
         eprintln!("{l}");
     }
-    if r.failed {
-        assert_eq!(
-            r.flipped.len(),
-            1,
-            "one unit at its kink explains the difference"
-        );
-        assert!(
-            r.ratio < 1.1,
-            "worst ratio {} with the unit flipped",
-            r.ratio
-        );
-    }
+    assert!(
+        r.flipped.len() <= 1,
+        "one unit at its kink explains the difference, not {}",
+        r.flipped.len()
+    );
+    // Within the tolerance on this project's machine (AVX-512 matrix kernels); other kernels
+    // round the analytically zero conv-bias gradients differently, by a few percent of it.
+    assert!(
+        !r.failed || r.ratio < 1.1,
+        "worst ratio {} with the unit flipped",
+        r.ratio
+    );
 }
 
 #[test]

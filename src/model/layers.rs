@@ -143,6 +143,14 @@ impl Conv {
         if cin <= 4 && k > 1 && !x.device().is_autodiff() {
             return self.forward_patches(x);
         }
+        if x.device().is_autodiff() {
+            // The bias added on its own, so its gradient is summed over one axis at a time
+            // (batch, rows, columns), not in one float32 sum over every output position.
+            // Before a BatchNorm that gradient is zero but for rounding, and the shorter sums
+            // round less (the official fixtures' tolerance for it is PyTorch's own rounding).
+            let y = conv2d(x, self.weight.clone(), None, self.options());
+            return y + self.bias.clone().reshape([1, cout, 1, 1]);
+        }
         conv2d(
             x,
             self.weight.clone(),
