@@ -114,8 +114,11 @@ pub fn model_times(
 pub struct TrainTimes {
     pub samples_per_s: f64,
     pub data_ms: f64,
+    /// Forward pass and loss; with replicas, their backward passes too.
     pub forward_ms: f64,
-    pub backward_ms: f64,
+    /// The backward pass, where one device runs the whole step.
+    pub backward_ms: Option<f64>,
+    /// Adam (and, with replicas, sending them the parameters).
     pub optim_ms: f64,
 }
 
@@ -170,22 +173,30 @@ fn synthetic_batch(cfg: &RpinConfig, batch: usize, step: u64) -> crate::data::Ho
 }
 
 /// Training-step timings on batches of `batch` samples: SimB videos for SimB configs, random
-/// content of the right shapes for PHYRE ones.
+/// content of the right shapes for PHYRE ones. `parts` > 1: the batch split over that many
+/// single-threaded CPU replicas, as `train` runs them.
 #[cfg(feature = "native")]
 pub fn train_times(
     cfg: &RpinConfig,
     batch: usize,
     steps: u64,
     inner: &Device,
+    parts: usize,
 ) -> Result<TrainTimes, String> {
     use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
     use crate::data::to_device;
     use crate::model::loss::loss;
     use crate::sim::simb::SimbConfig;
+    use crate::train::parallel;
     use crate::train::{optim, step_windows};
     let device = inner.clone().autodiff();
     let mut model = Rpin::new(cfg, 0, &device)?;
     let mut adam = optim::Adam::new(cfg.solver.weight_decay as f32);
+    let mut replicas = (1..parts)
+        .map(|_| parallel::Replica::new(Rpin::new(cfg, 0, &device)?, device.clone(), true))
+        .collect::<Result<Vec<_>, String>>()?;
+    let main_pool = (parts > 1).then(parallel::single_thread_pool).transpose()?;
+    parallel::broadcast(&mut model, &mut replicas);
     let (k, t) = (cfg.input_size, cfg.pred_size_train);
     // SimB videos only where they are used: PHYRE configs time random batches.
     let sim_cfg = SimbConfig::with_balls(cfg.max_num_objs);
@@ -201,15 +212,33 @@ pub fn train_times(
             let (w, fl) = step_windows(0, step, &windows, batch, true, true);
             fill_batch(&set, &w, &fl, k, t, cfg.max_num_objs)
         };
-        let (bt, tg) = to_device(&hb, &device);
-        let t1 = Instant::now();
-        let out = model.forward(&bt, t, true, None)?;
-        let parts = loss(cfg, &out, &tg, step * batch as u64, &device)?;
-        let _ = parts.total.clone().detach().into_data();
-        let t2 = Instant::now();
-        let grads = parts.total.backward();
-        let t3 = Instant::now();
-        adam.step(&mut model, &grads, 1e-4);
+        let iteration = step * batch as u64;
+        let (t1, t2, t3);
+        if parts > 1 {
+            let split = hb.split(parts);
+            t1 = Instant::now();
+            let main = parallel::Main {
+                model: &mut model,
+                device: &device,
+                pool: main_pool.as_ref(),
+            };
+            let (_, _, grads) =
+                parallel::parallel_grads(main, &mut replicas, &split, iteration, t)?;
+            t2 = Instant::now();
+            t3 = t2;
+            adam.step_named(&mut model, &grads, 1e-4);
+            parallel::broadcast(&mut model, &mut replicas);
+        } else {
+            let (bt, tg) = to_device(&hb, &device);
+            t1 = Instant::now();
+            let out = model.forward(&bt, t, true, None)?;
+            let parts = loss(cfg, &out, &tg, iteration, &device)?;
+            let _ = parts.total.clone().detach().into_data();
+            t2 = Instant::now();
+            let grads = parts.total.backward();
+            t3 = Instant::now();
+            adam.step(&mut model, &grads, 1e-4);
+        }
         model.sync();
         let t4 = Instant::now();
         if step > 0 {
@@ -224,7 +253,7 @@ pub fn train_times(
         samples_per_s: (steps as usize * batch) as f64 / total,
         data_ms: median(d),
         forward_ms: median(f),
-        backward_ms: median(b),
+        backward_ms: (parts <= 1).then(|| median(b)),
         optim_ms: median(o),
     })
 }

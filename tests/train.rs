@@ -207,16 +207,15 @@ fn stopped_and_resumed_run_matches_an_uninterrupted_one() {
     }
 }
 
-/// Two single-threaded CPU replicas (`--devices cpu:2`) follow one device at the same global
-/// batch. BatchNorm normalises each replica's half with its own statistics (as the official
-/// `DataParallel` does), so the trajectories differ by more than rounding: by up to 2e-4
-/// relative here, while the steps move the loss by over 1 %.
+/// Two single-threaded CPU replicas (`--devices cpu:2`, and `--threads 2`, which trains the same
+/// way) follow one device at the same global batch: their BatchNorms share the whole batch's
+/// statistics, so the losses agree to rounding while the steps move them by over 1 %, and the
+/// running statistics after the first step (which a replica's own half of the batch would move
+/// by percents) agree too.
 #[test]
-fn two_cpu_replicas_follow_one_device() {
+fn two_cpu_replicas_train_as_one_device() {
     let dir = Scratch::new("train-dp");
     let base = [
-        "--steps",
-        "3",
         "--batch",
         "16",
         "--train-videos",
@@ -228,24 +227,69 @@ fn two_cpu_replicas_follow_one_device() {
         "--warmup",
         "0",
     ];
-    let losses = |name: &str, extra: &[&str]| -> Vec<f64> {
-        let (ok, err) = train(&[&base[..], &["--out", &dir.arg(name)], extra].concat());
+    let run = |name: &str, steps: &str, extra: &[&str]| -> Vec<f64> {
+        let out = dir.arg(name);
+        let args = [&base[..], &["--steps", steps, "--out", &out], extra].concat();
+        let (ok, err) = train(&args);
         assert!(ok, "{name}: {err}");
         let log = dir.join(name).join("log.jsonl");
         train_records(&log).into_iter().map(|r| r.1).collect()
     };
-    let (a, b) = (losses("one", &[]), losses("two", &["--devices", "cpu:2"]));
-    assert_eq!((a.len(), b.len()), (3, 3));
+    let running_stats = |name: &str| -> Vec<(String, Vec<f32>)> {
+        let bytes = std::fs::read(dir.join(name).join("model.safetensors")).unwrap();
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut out: Vec<(String, Vec<f32>)> = st
+            .tensors()
+            .into_iter()
+            .filter(|(n, _)| n.contains("running_"))
+            .map(|(n, v)| {
+                let f = v.data().chunks_exact(4);
+                (
+                    n,
+                    f.map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                        .collect(),
+                )
+            })
+            .collect();
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    };
+    let a = run("one", "3", &["--threads", "1"]);
     // The steps change the loss by far more than the tolerance, so a replica that never
     // received the updated parameters would fail.
     assert!((a[2] - a[0]).abs() > 1e-2 * a[0].abs(), "{a:?}");
-    for (s, (x, y)) in a.iter().zip(&b).enumerate() {
-        eprintln!("step {}: one device {x}, two replicas {y}", s + 1);
-        assert!(
-            (x - y).abs() <= 1e-3 * x.abs(),
-            "step {}: {x} vs {y}",
-            s + 1
-        );
+    run("one-step", "1", &["--threads", "1"]);
+    let one_step = running_stats("one-step");
+    assert!(
+        !one_step.is_empty(),
+        "the weights hold BatchNorm running statistics"
+    );
+    for (name, extra) in [
+        ("two", ["--devices", "cpu:2"]),
+        ("threads", ["--threads", "2"]),
+    ] {
+        let b = run(name, "3", &extra);
+        assert_eq!((a.len(), b.len()), (3, 3));
+        for (s, (x, y)) in a.iter().zip(&b).enumerate() {
+            eprintln!("step {}: one device {x}, {name} {y}", s + 1);
+            assert!(
+                (x - y).abs() <= 1e-5 * x.abs(),
+                "{name} step {}: {x} vs {y}",
+                s + 1
+            );
+        }
+        let stepped = format!("{name}-step");
+        run(&stepped, "1", &extra);
+        let theirs = running_stats(&stepped);
+        assert_eq!(theirs.len(), one_step.len());
+        for ((tensor, p), (_, q)) in one_step.iter().zip(&theirs) {
+            for (p, q) in p.iter().zip(q) {
+                assert!(
+                    (p - q).abs() <= 1e-5 * (1.0 + p.abs()),
+                    "{name}: {tensor} {p} vs {q}"
+                );
+            }
+        }
     }
     let (ok, err) = train(
         &[

@@ -260,6 +260,10 @@ enum BenchCmd {
         /// cpu (burn-flex, default), wgpu[:N] (the `wgpu` feature) or tch (the `tch` feature).
         #[arg(long, default_value = "cpu")]
         device: DeviceSpec,
+        /// CPU threads, 1 to 1024 (default: all cores): as `train`, one single-threaded
+        /// replica each, sharing BatchNorm statistics.
+        #[arg(long, value_parser = usize_in::<1, 1024>)]
+        threads: Option<usize>,
     },
 }
 
@@ -419,14 +423,24 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             batch,
             steps,
             device,
+            threads,
         }) => {
+            let threads = threads
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let devices = rpin::device::training_devices(device, threads, batch);
             let device = rpin::device::open(device)?;
             let cfg = config.preset();
-            let t = rpin::bench::train_times(&cfg, batch, steps, &device)?;
-            println!(
-                "per step (median): data {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, adam {:.1} ms",
-                t.data_ms, t.forward_ms, t.backward_ms, t.optim_ms
-            );
+            let t = rpin::bench::train_times(&cfg, batch, steps, &device, devices.len())?;
+            match t.backward_ms {
+                Some(backward) => println!(
+                    "per step (median): data {:.1} ms, forward+loss {:.1} ms, backward {:.1} ms, adam {:.1} ms",
+                    t.data_ms, t.forward_ms, backward, t.optim_ms
+                ),
+                None => println!(
+                    "per step (median): data {:.1} ms, forward+loss+backward on {} single-threaded replicas {:.1} ms, adam {:.1} ms",
+                    t.data_ms, devices.len(), t.forward_ms, t.optim_ms
+                ),
+            }
             println!(
                 "train {} batch {batch}: samples_per_s {:.2}",
                 cfg.name, t.samples_per_s

@@ -39,7 +39,8 @@ struct Args {
     /// Steps between validations (0: only at the end).
     #[arg(long, default_value_t = 500, value_parser = u64_in::<0, 100_000_000>)]
     eval_every: u64,
-    /// Threads for the CPU backend, 1 to 1024 (default: all cores).
+    /// Threads for the CPU backend, 1 to 1024 (default: all cores): the batch is split over
+    /// this many single-threaded replicas, which share BatchNorm statistics.
     #[arg(long, value_parser = usize_in::<1, 1024>)]
     threads: Option<usize>,
     #[arg(long)]
@@ -90,7 +91,13 @@ fn main() -> ExitCode {
     };
     let batch = settings.batch;
     // A device that is not there is bad input: refused before any data or file is made.
-    let devices = a.devices.clone().map_or_else(|| vec![a.device], |d| d.0);
+    let threads = a
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let devices = a.devices.clone().map_or_else(
+        || rpin::device::training_devices(a.device, threads, batch),
+        |d| d.0,
+    );
     for d in &devices {
         if let Err(e) = rpin::device::open(*d) {
             return fail(e);

@@ -143,11 +143,17 @@ impl Conv {
         if cin <= 4 && k > 1 && !x.device().is_autodiff() {
             return self.forward_patches(x);
         }
-        if x.device().is_autodiff() {
-            // The bias added on its own, so its gradient is summed over one axis at a time
-            // (batch, rows, columns), not in one float32 sum over every output position.
-            // Before a BatchNorm that gradient is zero but for rounding, and the shorter sums
-            // round less (the official fixtures' tolerance for it is PyTorch's own rounding).
+        if x.device().is_autodiff()
+            && matches!(
+                x.device().inner().as_dispatch(),
+                burn::backend::DispatchDevice::Flex(_)
+            )
+        {
+            // On burn-flex the bias is added on its own, so its gradient is summed over one
+            // axis at a time (batch, rows, columns), not in one float32 sum over every output
+            // position. Before a BatchNorm that gradient is zero but for rounding, and the
+            // shorter sums round less (the official fixtures' tolerance for it is PyTorch's own
+            // rounding). LibTorch's conv rounds it as PyTorch does.
             let y = conv2d(x, self.weight.clone(), None, self.options());
             return y + self.bias.clone().reshape([1, cout, 1, 1]);
         }
@@ -426,6 +432,10 @@ impl Bn {
     pub fn forward(&self, x: Tensor<4>, train: bool) -> Tensor<4> {
         let [n, c, h, w] = x.dims();
         if train {
+            // The whole batch's count where replicas share one (see `batch_norm::BatchGroup`).
+            #[cfg(feature = "native")]
+            let count = super::batch_norm::batch_count(n * h * w) as f64;
+            #[cfg(not(feature = "native"))]
             let count = (n * h * w) as f64;
             let (y, mean, var) = self.normalise_batch(x);
             let unbiased = var.mul_scalar(count / (count - 1.0).max(1.0));

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::data::phyre::{fill_batch as phyre_batch, GenSettings, PhyreSample, PhyreSet};
 use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
 use crate::data::{to_device, HostBatch};
+use crate::device::Backend;
 use crate::device::DeviceSpec;
 use crate::model::{Rpin, RpinConfig};
 use crate::sim::simb::SimbConfig;
@@ -338,10 +339,17 @@ impl Trainer {
             .iter()
             .map(|d| crate::device::describe(*d, &inner))
             .collect();
-        eprintln!("training on {}", names.join(", "));
+        if self.devices.len() > 1 && self.devices.iter().all(|d| d.backend == Backend::Cpu) {
+            eprintln!(
+                "training on {} single-threaded CPU replicas sharing BatchNorm statistics",
+                self.devices.len()
+            );
+        } else {
+            eprintln!("training on {}", names.join(", "));
+        }
         // CPU replicas get one thread each: they share the cores instead of each spreading
         // over all of them.
-        let single = self.devices.len() > 1 && main_spec.backend == crate::device::Backend::Cpu;
+        let single = self.devices.len() > 1 && main_spec.backend == Backend::Cpu;
         let mut replicas = Vec::new();
         for spec in &self.devices[1..] {
             let dev = crate::device::open(*spec)?.autodiff();

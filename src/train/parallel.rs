@@ -5,16 +5,21 @@
 //! `Visitor`), so burn-train's `Learner` and its multi-device strategy cannot drive it; this is
 //! the same scheme built on burn's pieces: one replica per device, each on its own thread, the
 //! batch split between them, gradients moved to the main device (`Tensor::to_device`) and
-//! combined there, Adam on the main device, parameters sent back. As in the official trainer's
-//! `DataParallel`, BatchNorm normalises each replica's part of the batch with that part's
-//! statistics, and the running statistics are those of the main replica.
+//! combined there, Adam on the main device, parameters sent back. CPU replicas normalise with
+//! the whole batch's BatchNorm statistics (a [`BatchGroup`]), so they train as one device would;
+//! on other devices, as in the official trainer's `DataParallel`, BatchNorm normalises each
+//! replica's part of the batch with that part's statistics, and the running statistics are
+//! those of the main replica.
 
 use std::collections::HashMap;
+use std::sync::Arc;
 
+use burn::backend::DispatchDevice;
 use burn::tensor::{Device, Tensor};
 
 use super::optim::named_grads;
 use crate::data::{to_device, HostBatch};
+use crate::model::batch_norm::BatchGroup;
 use crate::model::layers::{ParamFn, Params};
 use crate::model::loss::loss;
 use crate::model::Rpin;
@@ -60,6 +65,15 @@ pub fn single_thread_pool() -> Result<rayon::ThreadPool, String> {
         .map_err(|e| e.to_string())
 }
 
+/// Where a part sits in a step whose replicas share BatchNorm statistics: the group, the
+/// part's index and the step's whole batch.
+#[derive(Clone)]
+struct Shared {
+    group: Arc<BatchGroup>,
+    index: usize,
+    total: usize,
+}
+
 /// One part of a step on one model: forward, loss, backward, gradients by name.
 fn part(
     model: &mut Rpin,
@@ -68,6 +82,7 @@ fn part(
     hb: &HostBatch,
     iteration: u64,
     t: usize,
+    shared: Option<Shared>,
 ) -> Result<PartResult, String> {
     let run = |model: &mut Rpin| -> Result<PartResult, String> {
         let (batch, targets) = to_device(hb, device);
@@ -82,6 +97,10 @@ fn part(
             samples: hb.batch,
             grads: named_grads(model, &grads),
         })
+    };
+    let run = |model: &mut Rpin| match &shared {
+        Some(sh) => sh.group.join(sh.index, hb.batch, sh.total, || run(model)),
+        None => run(model),
     };
     match pool {
         Some(pool) => pool.install(|| run(model)),
@@ -106,14 +125,44 @@ pub fn parallel_grads(
     t: usize,
 ) -> Result<(f32, f32, HashMap<String, Tensor<1>>), String> {
     let main_device = main.device.clone();
+    let cpu = std::iter::once(main.device)
+        .chain(replicas.iter().map(|r| &r.device))
+        .all(|d| matches!(d.clone().inner().as_dispatch(), DispatchDevice::Flex(_)));
+    let group = (cpu && parts.len() > 1).then(|| BatchGroup::new(parts.len()));
+    let total = parts.iter().map(|p| p.batch).sum();
+    let shared = |index| {
+        group.as_ref().map(|g| Shared {
+            group: g.clone(),
+            index,
+            total,
+        })
+    };
     let results: Vec<Result<PartResult, String>> = std::thread::scope(|s| {
-        let mut handles = vec![
-            s.spawn(move || part(main.model, main.device, main.pool, &parts[0], iteration, t))
-        ];
-        for (r, hb) in replicas.iter_mut().zip(&parts[1..]) {
-            handles.push(
-                s.spawn(move || part(&mut r.model, &r.device, r.pool.as_ref(), hb, iteration, t)),
-            );
+        let first = shared(0);
+        let mut handles = vec![s.spawn(move || {
+            part(
+                main.model,
+                main.device,
+                main.pool,
+                &parts[0],
+                iteration,
+                t,
+                first,
+            )
+        })];
+        for (i, (r, hb)) in replicas.iter_mut().zip(&parts[1..]).enumerate() {
+            let sh = shared(i + 1);
+            handles.push(s.spawn(move || {
+                part(
+                    &mut r.model,
+                    &r.device,
+                    r.pool.as_ref(),
+                    hb,
+                    iteration,
+                    t,
+                    sh,
+                )
+            }));
         }
         handles
             .into_iter()
