@@ -452,6 +452,14 @@ fn constant<B: Backend, C: CheckpointStrategy>(t: FloatTensor<B>) -> FloatTensor
     <Autodiff<B, C> as BackendTypes>::FloatTensorPrimitive::new(t)
 }
 
+/// Whether `device` (with or without autodiff) is burn-flex, the CPU backend.
+pub fn is_flex(device: &Device) -> bool {
+    matches!(
+        device.clone().inner().as_dispatch(),
+        DispatchDevice::Flex(_)
+    )
+}
+
 /// Whether `device` (with or without autodiff) runs [`batch_norm_train`].
 pub fn fused_on(device: &Device) -> bool {
     match device.clone().inner().as_dispatch() {

@@ -143,12 +143,8 @@ impl Conv {
         if cin <= 4 && k > 1 && !x.device().is_autodiff() {
             return self.forward_patches(x);
         }
-        if x.device().is_autodiff()
-            && matches!(
-                x.device().inner().as_dispatch(),
-                burn::backend::DispatchDevice::Flex(_)
-            )
-        {
+        #[cfg(feature = "native")]
+        if x.device().is_autodiff() && super::batch_norm::is_flex(&x.device()) {
             // On burn-flex the bias is added on its own, so its gradient is summed over one
             // axis at a time (batch, rows, columns), not in one float32 sum over every output
             // position. Before a BatchNorm that gradient is zero but for rounding, and the

@@ -14,7 +14,6 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
-use burn::backend::DispatchDevice;
 use burn::tensor::{Device, Tensor};
 
 use super::optim::named_grads;
@@ -127,7 +126,7 @@ pub fn parallel_grads(
     let main_device = main.device.clone();
     let cpu = std::iter::once(main.device)
         .chain(replicas.iter().map(|r| &r.device))
-        .all(|d| matches!(d.clone().inner().as_dispatch(), DispatchDevice::Flex(_)));
+        .all(crate::model::batch_norm::is_flex);
     let group = (cpu && parts.len() > 1).then(|| BatchGroup::new(parts.len()));
     let total = parts.iter().map(|p| p.batch).sum();
     let shared = |index| {
