@@ -30,8 +30,10 @@ pub struct Rpin {
     prepared: Mutex<Option<Prepared>>,
 }
 
-/// Fewest state rows (batch x objects) for which unrolled convs beat convs.
-const UNROLL_ROWS: usize = 24;
+/// Fewest state rows (batch x objects) for which unrolled convs beat convs. SimB training, one
+/// thread, samples/s unrolled against convs: 24 rows 4.20 / 7.39, 48 rows 7.03 / 9.91, 96 rows
+/// 11.91 / 11.71, 192 rows 12.36 / 10.16.
+const UNROLL_ROWS: usize = 96;
 
 #[derive(Clone)]
 struct Prepared {
