@@ -425,6 +425,12 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
             device,
             threads,
         }) => {
+            if let Some(n) = threads {
+                // As `train --threads`: one device computes on this many threads.
+                let _ = rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build_global();
+            }
             let threads = threads
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let devices = rpin::device::training_devices(device, threads, batch);

@@ -30,9 +30,9 @@ pub struct Rpin {
     prepared: Mutex<Option<Prepared>>,
 }
 
-/// Fewest state rows (batch x objects) for which unrolled convs beat convs. SimB training, one
-/// thread, samples/s unrolled against convs: 24 rows 4.20 / 7.39, 48 rows 7.03 / 9.91, 96 rows
-/// 11.91 / 11.71, 192 rows 12.36 / 10.16.
+/// Fewest state rows (batch x objects) for which unrolled convs beat convs. SimB training on
+/// one thread, samples/s unrolled against convs: 24 rows 5.32 / 8.48, 48 rows 6.60 / 8.06, 96
+/// rows 8.58 / 8.61, 192 rows 10.08 / 9.08.
 const UNROLL_ROWS: usize = 96;
 
 #[derive(Clone)]
