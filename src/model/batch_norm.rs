@@ -133,9 +133,12 @@ impl FusedBatchNorm for Flex {
 
 /// Per-channel sums of an NCHW tensor, on the host.
 fn channel_sum(t: FlexTensor) -> Vec<f64> {
-    let summed = [0, 2, 3].into_iter().fold(t, Flex::float_sum_dim);
-    summed
-        .into_data()
+    host([0, 2, 3].into_iter().fold(t, Flex::float_sum_dim))
+}
+
+/// A tensor's values on the host, widened.
+fn host(t: FlexTensor) -> Vec<f64> {
+    t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()
         .unwrap_or_default()
@@ -167,15 +170,6 @@ fn synced_grad(member: &Member, dy: FlexTensor, s: BnSaved<Flex>) -> [FlexTensor
     both.extend_from_slice(&local_dy_x);
     let sums = member.total(both, member.weight);
     let (s1, s2) = sums.split_at(c);
-    let host = |t: FlexTensor| -> Vec<f64> {
-        t.into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .unwrap_or_default()
-            .into_iter()
-            .map(f64::from)
-            .collect()
-    };
     let inv_std: Vec<f64> = host(s.var)
         .into_iter()
         .map(|v| 1.0 / (v + BN_EPS).sqrt())
