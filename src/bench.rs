@@ -114,11 +114,11 @@ pub fn model_times(
 pub struct TrainTimes {
     pub samples_per_s: f64,
     pub data_ms: f64,
-    /// Forward pass and loss; with replicas, their backward passes too.
+    /// Forward pass and loss; with replicas, the whole step (backward passes and Adam too).
     pub forward_ms: f64,
     /// The backward pass, where one device runs the whole step.
     pub backward_ms: Option<f64>,
-    /// Adam (and, with replicas, sending them the parameters).
+    /// Adam, where one device runs the whole step (with replicas it is in `forward_ms`).
     pub optim_ms: f64,
 }
 
@@ -215,19 +215,15 @@ pub fn train_times(
         let iteration = step * batch as u64;
         let (t1, t2, t3);
         if parts > 1 {
-            let split = hb.split(parts);
             t1 = Instant::now();
             let main = parallel::Main {
                 model: &mut model,
                 device: &device,
                 pool: main_pool.as_ref(),
             };
-            let (_, _, grads) =
-                parallel::parallel_grads(main, &mut replicas, &split, iteration, t)?;
+            parallel::step(main, &mut replicas, &mut adam, &hb, 1e-4, iteration, t)?;
             t2 = Instant::now();
             t3 = t2;
-            adam.step_named(&mut model, &grads, 1e-4);
-            parallel::broadcast(&mut model, &mut replicas);
         } else {
             let (bt, tg) = to_device(&hb, &device);
             t1 = Instant::now();

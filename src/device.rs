@@ -100,13 +100,20 @@ pub fn parse_devices(s: &str) -> Result<Vec<DeviceSpec>, String> {
     Ok(specs)
 }
 
-/// The devices a training run on `device` with `threads` threads and batches of `batch` uses:
+/// The devices a training run on `device` with `threads` threads (default: all cores) and
+/// batches of `batch` uses:
 /// on the CPU backend, one single-threaded replica per thread (at most one per sample), which
 /// share BatchNorm statistics and so train as one device would. Two threads inside each of
 /// burn-flex's operations gained 1.0-1.15x over one; two replicas gain 1.8x. Other backends
 /// keep their one device.
-pub fn training_devices(device: DeviceSpec, threads: usize, batch: usize) -> Vec<DeviceSpec> {
+pub fn training_devices(
+    device: DeviceSpec,
+    threads: Option<usize>,
+    batch: usize,
+) -> Vec<DeviceSpec> {
     if device.backend == Backend::Cpu {
+        let threads =
+            threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
         vec![device; threads.clamp(1, batch.max(1))]
     } else {
         vec![device]

@@ -431,8 +431,6 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                     .num_threads(n)
                     .build_global();
             }
-            let threads = threads
-                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
             let devices = rpin::device::training_devices(device, threads, batch);
             let device = rpin::device::open(device)?;
             let cfg = config.preset();
@@ -443,8 +441,8 @@ fn run(cli: Cli) -> Result<ExitCode, String> {
                     t.data_ms, t.forward_ms, backward, t.optim_ms
                 ),
                 None => println!(
-                    "per step (median): data {:.1} ms, forward+loss+backward on {} single-threaded replicas {:.1} ms, adam {:.1} ms",
-                    t.data_ms, devices.len(), t.forward_ms, t.optim_ms
+                    "per step (median): data {:.1} ms, forward+loss+backward+adam on {} single-threaded replicas {:.1} ms",
+                    t.data_ms, devices.len(), t.forward_ms
                 ),
             }
             println!(

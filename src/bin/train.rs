@@ -91,11 +91,8 @@ fn main() -> ExitCode {
     };
     let batch = settings.batch;
     // A device that is not there is bad input: refused before any data or file is made.
-    let threads = a
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let devices = a.devices.clone().map_or_else(
-        || rpin::device::training_devices(a.device, threads, batch),
+        || rpin::device::training_devices(a.device, a.threads, batch),
         |d| d.0,
     );
     for d in &devices {

@@ -120,7 +120,7 @@ impl FusedBatchNorm for Flex {
         // The whole batch's mean, then its biased variance about that mean: each replica sums
         // its part, the group adds the parts.
         let c = weight.shape()[0];
-        let count = member.group_count(x.shape().num_elements() / c);
+        let count = member.group_count(x.shape().num_elements() / c) as f64;
         let mean = member.total(channel_sum(x.clone()), 1.0);
         let mean = channel_tensor(mean.iter().map(|v| v / count), c);
         let centered = Self::float_sub(x, mean.clone());
@@ -149,8 +149,13 @@ fn host(t: FlexTensor) -> Vec<f64> {
 
 /// Host values as a `[1, C, 1, 1]` tensor.
 fn channel_tensor(values: impl Iterator<Item = f64>, c: usize) -> FlexTensor {
+    host_tensor(values, vec![1, c, 1, 1])
+}
+
+/// Host values as a float32 tensor of `shape`.
+fn host_tensor(values: impl Iterator<Item = f64>, shape: Vec<usize>) -> FlexTensor {
     let v: Vec<f32> = values.map(|v| v as f32).collect();
-    FlexTensor::from_data(TensorData::new(v, [1, c, 1, 1]))
+    FlexTensor::from_data(TensorData::new(v, shape))
 }
 
 /// The closed-form backward pass of a synchronised BatchNorm, for one replica. Its loss is its
@@ -168,7 +173,7 @@ fn synced_grad(member: &Member, dy: FlexTensor, s: BnSaved<Flex>) -> [FlexTensor
     let local_dy_x = channel_sum(Flex::float_mul(dy.clone(), centered.clone()));
     let mut both = local_dbias.clone();
     both.extend_from_slice(&local_dy_x);
-    let sums = member.total(both, member.weight);
+    let sums = member.total(both, member.weight());
     let (s1, s2) = sums.split_at(c);
     let inv_std: Vec<f64> = host(s.var)
         .into_iter()
@@ -185,16 +190,12 @@ fn synced_grad(member: &Member, dy: FlexTensor, s: BnSaved<Flex>) -> [FlexTensor
         ),
         channel_tensor(offset, c),
     );
-    let vector = |v: Vec<f64>| {
-        let v: Vec<f32> = v.into_iter().map(|v| v as f32).collect();
-        FlexTensor::from_data(TensorData::new(v, [c]))
-    };
-    let dweight = local_dy_x
-        .iter()
-        .zip(&inv_std)
-        .map(|(g, s)| g * s)
-        .collect();
-    [dx, vector(dweight), vector(local_dbias)]
+    let dweight = local_dy_x.iter().zip(&inv_std).map(|(g, s)| g * s);
+    [
+        dx,
+        host_tensor(dweight, vec![c]),
+        host_tensor(local_dbias.into_iter(), vec![c]),
+    ]
 }
 
 /// CPU replicas of one training step whose BatchNorms use the whole batch's statistics: each
@@ -241,7 +242,6 @@ impl BatchGroup {
         let member = Member {
             group: self.clone(),
             index,
-            weight: samples as f64 / total.max(1) as f64,
             samples,
             total,
             exchanges: RefCell::new(0),
@@ -304,7 +304,6 @@ impl BatchGroup {
 struct Member {
     group: Arc<BatchGroup>,
     index: usize,
-    weight: f64,
     samples: usize,
     total: usize,
     exchanges: RefCell<u64>,
@@ -325,9 +324,14 @@ impl Member {
             .clone()
     }
 
+    /// This member's share of the step's samples.
+    fn weight(&self) -> f64 {
+        self.samples as f64 / self.total.max(1) as f64
+    }
+
     /// The whole batch's count per channel, from this part's.
-    fn group_count(&self, local: usize) -> f64 {
-        (local / self.samples.max(1) * self.total) as f64
+    fn group_count(&self, local: usize) -> usize {
+        local / self.samples.max(1) * self.total
     }
 }
 
@@ -342,7 +346,7 @@ fn member() -> Option<Rc<Member>> {
 /// The whole batch's count per channel for a BatchNorm whose part has `local` values per
 /// channel: `local` outside a [`BatchGroup`].
 pub fn batch_count(local: usize) -> usize {
-    member().map_or(local, |m| local / m.samples.max(1) * m.total)
+    member().map_or(local, |m| m.group_count(local))
 }
 
 #[cfg(feature = "tch")]

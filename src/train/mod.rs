@@ -456,17 +456,13 @@ impl Trainer {
                 s.max_iters(),
                 iteration,
             );
-            // One device is the case of no replicas: the whole batch is part 0.
-            let split = hb.split(replicas.len() + 1);
             let main = parallel::Main {
                 model: &mut model,
                 device: &device,
                 pool: main_pool.as_ref(),
             };
-            let (l, position, grads) =
-                parallel::parallel_grads(main, &mut replicas, &split, iteration, t)?;
-            adam.step_named(&mut model, &grads, lr as f32);
-            parallel::broadcast(&mut model, &mut replicas);
+            let (l, position) =
+                parallel::step(main, &mut replicas, &mut adam, &hb, lr as f32, iteration, t)?;
             if !l.is_finite() {
                 return Err(format!(
                     "loss became {l} at step {step}; stopping (the last checkpoint is intact)"

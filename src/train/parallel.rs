@@ -175,6 +175,41 @@ pub fn parallel_grads(
     combine(results, &main_device.inner())
 }
 
+/// One data-parallel training step: `hb` split over the main model and the replicas, their
+/// gradients combined, Adam on the main model, the parameters sent back. Returns the loss and
+/// the position loss.
+pub fn step(
+    main: Main<'_>,
+    replicas: &mut [Replica],
+    adam: &mut super::optim::Adam,
+    hb: &HostBatch,
+    lr: f32,
+    iteration: u64,
+    t: usize,
+) -> Result<(f32, f32), String> {
+    // One device is the case of no replicas: the whole batch is part 0.
+    let split = hb.split(replicas.len() + 1);
+    let Main {
+        model,
+        device,
+        pool,
+    } = main;
+    let (l, position, grads) = parallel_grads(
+        Main {
+            model: &mut *model,
+            device,
+            pool,
+        },
+        replicas,
+        &split,
+        iteration,
+        t,
+    )?;
+    adam.step_named(model, &grads, lr);
+    broadcast(model, replicas);
+    Ok((l, position))
+}
+
 /// Batch-weighted mean of the parts' losses and gradients, on `main`.
 pub fn combine(
     results: Vec<PartResult>,
