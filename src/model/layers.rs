@@ -272,10 +272,15 @@ fn kernel_matrix(weight: &Tensor<4>) -> Tensor<2> {
 pub enum Kernel {
     /// One matmul: a linear layer, or an unrolled conv (see `Conv::flat`).
     Matrix(Tensor<2>),
-    /// A conv on `p x p` states as one gather and one matmul (im2col): `index` picks each
-    /// output pixel's `Cin x k x k` inputs, taps in the padding reading a zero column appended
-    /// at `Cin*p*p`; `w` is the kernel as `[Cin*k*k, Cout]`. On these tiny maps it beats the
-    /// backend's conv, whose per-call overhead dominates (measured 1.3-2.6x per layer).
+    /// A conv on `p x p` states as one gather and one matmul (im2col), feature-major: the
+    /// states are transposed to `[Cin*p*p, n]` (a zero row appended at `Cin*p*p` for taps in
+    /// the padding), `index` picks whole rows in `(ci, ky, kx, oy, ox)` order, so the patches
+    /// reshape for free to `[Cin*k*k, p*p*n]` and `w` is the kernel as `[Cout, Cin*k*k]`, the
+    /// weight's own layout. Row gathers and their backward, row scatter-adds, are bulk copies
+    /// and vector adds: gathering single columns of row-major states and scattering them back
+    /// took 17 % of a SimB training step on burn-flex, these rows 4 %. On these tiny
+    /// maps this beats the backend's conv, whose per-call overhead dominates (measured 1.3-2.6x
+    /// per layer).
     Patches {
         index: Box<Tensor<1, Int>>,
         w: Tensor<2>,
@@ -287,18 +292,18 @@ impl Kernel {
     /// A stride-1, size-preserving conv kernel `[Cout, Cin, k, k]` on `p x p` states; `unroll`
     /// as in `Conv::flat`.
     pub fn conv(weight: &Tensor<4>, pad: usize, p: usize, unroll: bool) -> Kernel {
-        let [_, cin, k, _] = weight.dims();
+        let [cout, cin, k, _] = weight.dims();
         if unroll && p * p <= k * k {
             return Kernel::Matrix(unrolled(weight, pad, p));
         }
         let pp = p * p;
         let zero = (cin * pp) as i64;
-        let mut index = Vec::with_capacity(pp * cin * k * k);
-        for oy in 0..p {
-            for ox in 0..p {
-                for ci in 0..cin {
-                    for ky in 0..k {
-                        for kx in 0..k {
+        let mut index = Vec::with_capacity(cin * k * k * pp);
+        for ci in 0..cin {
+            for ky in 0..k {
+                for kx in 0..k {
+                    for oy in 0..p {
+                        for ox in 0..p {
                             let y = (oy + ky).checked_sub(pad).filter(|&y| y < p);
                             let x = (ox + kx).checked_sub(pad).filter(|&x| x < p);
                             index.push(match (y, x) {
@@ -316,7 +321,7 @@ impl Kernel {
                 TensorData::new(index, [len]),
                 &weight.device(),
             )),
-            w: kernel_matrix(weight),
+            w: weight.clone().reshape([cout, cin * k * k]),
             p,
         }
     }
@@ -326,16 +331,16 @@ impl Kernel {
             Kernel::Matrix(m) => x.matmul(m.clone()),
             Kernel::Patches { index, w, p } => {
                 let [n, _] = x.dims();
-                let [ckk, cout] = w.dims();
+                let [cout, ckk] = w.dims();
                 let pp = p * p;
-                let zero = Tensor::zeros([n, 1], &x.device());
-                Tensor::cat(vec![x, zero], 1)
-                    .select(1, (**index).clone())
-                    .reshape([n * pp, ckk])
-                    .matmul(w.clone())
-                    .reshape([n, pp, cout])
-                    .swap_dims(1, 2)
-                    .reshape([n, cout * pp])
+                let zero = Tensor::zeros([1, n], &x.device());
+                let patches = Tensor::cat(vec![x.transpose(), zero], 0)
+                    .select(0, (**index).clone())
+                    .reshape([ckk, pp * n]);
+                w.clone()
+                    .matmul(patches)
+                    .reshape([cout * pp, n])
+                    .transpose()
             }
         }
     }
