@@ -30,10 +30,11 @@ pub struct Rpin {
     prepared: Mutex<Option<Prepared>>,
 }
 
-/// Fewest state rows (batch x objects) for which unrolled convs beat convs. SimB training on
-/// one thread, samples/s unrolled against convs: 24 rows 5.32 / 8.48, 48 rows 6.60 / 8.06, 96
-/// rows 8.58 / 8.61, 192 rows 10.08 / 9.08.
-const UNROLL_ROWS: usize = 96;
+/// Fewest state rows (batch x objects) for which unrolled convs beat the im2col convs
+/// (`Kernel::Patches`). SimB training on one thread, samples/s unrolled against im2col, two
+/// rounds: 96 rows 13.81 / 16.30, 13.50 / 16.03; 192 rows 15.78 / 18.33, 15.09 / 15.58; 300
+/// rows 18.15 / 15.89, 16.37 / 15.09.
+const UNROLL_ROWS: usize = 256;
 
 #[derive(Clone)]
 struct Prepared {
