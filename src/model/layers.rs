@@ -149,8 +149,13 @@ impl Conv {
             // axis at a time (batch, rows, columns), not in one float32 sum over every output
             // position. Before a BatchNorm that gradient is zero but for rounding, and the
             // shorter sums round less (the official fixtures' tolerance for it is PyTorch's own
-            // rounding). LibTorch's conv rounds it as PyTorch does.
-            let y = conv2d(x, self.weight.clone(), None, self.options());
+            // rounding). LibTorch's conv rounds it as PyTorch does. Stride-1 convs run as
+            // batched products (`fused_conv`), several times faster than burn-flex's conv.
+            let y = if self.stride == 1 {
+                super::fused_conv::conv_stride1(x, self.weight.clone(), self.padding)
+            } else {
+                conv2d(x, self.weight.clone(), None, self.options())
+            };
             return y + self.bias.clone().reshape([1, cout, 1, 1]);
         }
         conv2d(

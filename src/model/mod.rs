@@ -6,6 +6,8 @@ pub mod backbone;
 #[cfg_attr(feature = "tch", allow(deprecated))]
 pub mod batch_norm;
 pub mod config;
+#[cfg(feature = "native")]
+pub mod fused_conv;
 pub mod interaction;
 pub mod kinks;
 pub mod layers;
