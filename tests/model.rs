@@ -351,8 +351,8 @@ fn unrolled_and_conv_interaction_paths_agree() {
     let d = Device::flex();
     let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
     let model = load_bytes(&official, Some(&RpinConfig::simb()), &d).unwrap();
-    let set = SimbSet::generate(&SimbConfig::with_balls(3), 32, 77).unwrap();
-    let windows: Vec<(usize, usize)> = (0..32).map(|v| (v, 2 * v)).collect();
+    let set = SimbSet::generate(&SimbConfig::with_balls(3), 96, 77).unwrap();
+    let windows: Vec<(usize, usize)> = (0..96).map(|v| (v, v % 50)).collect();
     let (k, t) = (4, 6);
     let predict = |w: &[(usize, usize)]| -> Vec<f32> {
         let hb = fill_batch(&set, w, &[], k, t, 3);
@@ -364,7 +364,7 @@ fn unrolled_and_conv_interaction_paths_agree() {
             .try_into_vec::<f32>()
             .unwrap()
     };
-    let whole = predict(&windows); // 96 state rows: unrolled
+    let whole = predict(&windows); // 288 state rows: unrolled (from 256, `UNROLL_ROWS`)
     let single: Vec<f32> = windows.iter().flat_map(|w| predict(&[*w])).collect(); // 3 rows: conv
     assert_eq!(whole.len(), single.len());
     let diff = whole

@@ -64,7 +64,7 @@ pub fn roi_align(
     sampling_ratio: i32,
 ) -> Tensor<4> {
     let device: Device = features.device();
-    let [m, _c, h, w] = features.dims();
+    let [m, c, h, w] = features.dims();
     let r = rois.len();
     let mut ay = vec![0f32; r * pooled * h];
     let mut ax = vec![0f32; r * pooled * w];
@@ -94,10 +94,14 @@ pub fn roi_align(
     let ax: Tensor<3> = Tensor::from_data(TensorData::new(ax, [r, pooled, w]), &device);
     let ax_t = ax.swap_dims(1, 2);
     let idx: Tensor<1, Int> = Tensor::from_data(TensorData::new(idx, [r]), &device);
-    let f = features.select(0, idx); // [R, C, H, W]
-    let [_, c, _, _] = f.dims();
-    // [R*C... ] products: F·Axᵀ then Ay·(F·Axᵀ), batched over RoIs.
-    let fx = f.reshape([r, c * h, w]).matmul(ax_t); // [R, C*H, P]
+    // Rows of a 2-D view: burn-flex gathers and scatter-adds (the backward) whole rows there,
+    // element by element for 4-D tensors (that scatter was 5 % of a SimB encoder's step).
+    let f = features
+        .reshape([m, c * h * w])
+        .select(0, idx)
+        .reshape([r, c * h, w]); // each RoI's image, [R, C*H, W]
+                                 // [R*C... ] products: F·Axᵀ then Ay·(F·Axᵀ), batched over RoIs.
+    let fx = f.matmul(ax_t); // [R, C*H, P]
     let fx = fx
         .reshape([r, c, h, pooled])
         .swap_dims(1, 2)
