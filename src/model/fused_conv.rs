@@ -104,31 +104,37 @@ thread_local! {
     static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
 }
 
-/// `patches[(ky*k + kx)*cin + ci][i*oh*ow + oy*ow + ox] = x[b0 + i][ci][oy + ky - pad][ox + kx - pad]`
-/// (0 outside the map) for the images `b0..b0 + m`.
-fn im2col(x: &[f32], d: &Dims, b0: usize, m: usize, patches: &mut [f32]) {
+/// One output row of one patch row: `patches[at + x0 .. at + x1]` reads
+/// `x[input .. input + x1 - x0]`, and the rest of `patches[at .. at + ow]` is padding. `input` is
+/// `None` where the whole row is padding.
+struct Segment {
+    at: usize,
+    x0: usize,
+    x1: usize,
+    input: Option<usize>,
+}
+
+/// Every output row of every patch row for the images `b0..b0 + m` (see [`im2col`]).
+fn segments(d: &Dims, b0: usize, m: usize, mut f: impl FnMut(Segment)) {
     let (ohw, cols) = (d.oh * d.ow, m * d.oh * d.ow);
     for ci in 0..d.cin {
         for ky in 0..d.k {
             for kx in 0..d.k {
                 let row = (ky * d.k + kx) * d.cin + ci;
-                let out = &mut patches[row * cols..(row + 1) * cols];
                 // Output columns whose input column is inside the map.
                 let x0 = d.pad.saturating_sub(kx);
                 let x1 = (d.w + d.pad).saturating_sub(kx).min(d.ow);
                 for i in 0..m {
-                    let img = &x[((b0 + i) * d.cin + ci) * d.h * d.w..][..d.h * d.w];
+                    let image = ((b0 + i) * d.cin + ci) * d.h * d.w;
                     for oy in 0..d.oh {
-                        let dst = &mut out[i * ohw + oy * d.ow..][..d.ow];
                         let iy = (oy + ky).wrapping_sub(d.pad);
-                        if iy >= d.h || x0 >= x1 {
-                            dst.fill(0.0);
-                            continue;
-                        }
-                        dst[..x0].fill(0.0);
-                        dst[x1..].fill(0.0);
-                        let src = iy * d.w + x0 + kx - d.pad;
-                        dst[x0..x1].copy_from_slice(&img[src..src + (x1 - x0)]);
+                        let inside = iy < d.h && x0 < x1;
+                        f(Segment {
+                            at: row * cols + i * ohw + oy * d.ow,
+                            x0,
+                            x1,
+                            input: inside.then(|| image + iy * d.w + x0 + kx - d.pad),
+                        });
                     }
                 }
             }
@@ -136,36 +142,32 @@ fn im2col(x: &[f32], d: &Dims, b0: usize, m: usize, patches: &mut [f32]) {
     }
 }
 
+/// `patches[(ky*k + kx)*cin + ci][i*oh*ow + oy*ow + ox] = x[b0 + i][ci][oy + ky - pad][ox + kx - pad]`
+/// (0 outside the map) for the images `b0..b0 + m`.
+fn im2col(x: &[f32], d: &Dims, b0: usize, m: usize, patches: &mut [f32]) {
+    segments(d, b0, m, |s| {
+        let dst = &mut patches[s.at..s.at + d.ow];
+        match s.input {
+            Some(src) => {
+                dst[..s.x0].fill(0.0);
+                dst[s.x1..].fill(0.0);
+                dst[s.x0..s.x1].copy_from_slice(&x[src..src + (s.x1 - s.x0)]);
+            }
+            None => dst.fill(0.0),
+        }
+    });
+}
+
 /// The adjoint of [`im2col`]: adds each patch entry back into `dx` where it was read.
 fn col2im(dpatches: &[f32], d: &Dims, b0: usize, m: usize, dx: &mut [f32]) {
-    let (ohw, cols) = (d.oh * d.ow, m * d.oh * d.ow);
-    for ci in 0..d.cin {
-        for ky in 0..d.k {
-            for kx in 0..d.k {
-                let row = (ky * d.k + kx) * d.cin + ci;
-                let src_row = &dpatches[row * cols..(row + 1) * cols];
-                let x0 = d.pad.saturating_sub(kx);
-                let x1 = (d.w + d.pad).saturating_sub(kx).min(d.ow);
-                if x0 >= x1 {
-                    continue;
-                }
-                for i in 0..m {
-                    let img = &mut dx[((b0 + i) * d.cin + ci) * d.h * d.w..][..d.h * d.w];
-                    for oy in 0..d.oh {
-                        let iy = (oy + ky).wrapping_sub(d.pad);
-                        if iy >= d.h {
-                            continue;
-                        }
-                        let src = &src_row[i * ohw + oy * d.ow + x0..][..x1 - x0];
-                        let start = iy * d.w + x0 + kx - d.pad;
-                        for (o, s) in img[start..start + (x1 - x0)].iter_mut().zip(src) {
-                            *o += s;
-                        }
-                    }
-                }
+    segments(d, b0, m, |s| {
+        if let Some(start) = s.input {
+            let src = &dpatches[s.at + s.x0..s.at + s.x1];
+            for (o, v) in dx[start..start + (s.x1 - s.x0)].iter_mut().zip(src) {
+                *o += v;
             }
         }
-    }
+    });
 }
 
 /// `dst[m x n] = (accumulate ? dst : 0) + a[m x k] * b[k x n]`, each matrix given by its
