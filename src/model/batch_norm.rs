@@ -157,10 +157,10 @@ fn host_tensor(values: impl Iterator<Item = f64>, shape: Vec<usize>) -> FlexTens
 }
 
 /// The closed-form backward pass of a BatchNorm, alone or synchronised as one replica of a
-/// group (`member`). A replica's loss is its
-/// part's mean, `1 / w` times its share of the whole batch's loss (`w` = its part of the
-/// batch), and the parameter gradients are combined as `w`-weighted means; so the group adds
-/// `w`-weighted sums, and `dx` is the whole-batch gradient scaled back by `1 / w`:
+/// group (`member`). A replica's loss is its part's mean, `1 / w` times its share of the whole
+/// batch's loss (`w` = its part of the batch), and the parameter gradients are combined as
+/// `w`-weighted means; so the group adds `w`-weighted sums, and `dx` is the whole-batch
+/// gradient scaled back by `1 / w`:
 /// `dx = a * (dy - (S1 + (x - mean) * invstd^2 * S2) / n)` with `a = weight * invstd`, `S1`, `S2`
 /// the batch's sums of `dy` and `dy * (x - mean)`, and `n` this part's count per channel.
 fn closed_form_grad(member: Option<&Member>, dy: FlexTensor, s: BnSaved<Flex>) -> [FlexTensor; 3] {

@@ -46,15 +46,25 @@ pub trait FusedConv: Backend {
         pad: usize,
         dy: FloatTensor<Self>,
     ) -> (FloatTensor<Self>, FloatTensor<Self>) {
-        (
-            Self::conv2d_x_backward(x.clone(), weight.clone(), dy.clone(), options(pad)),
-            Self::conv2d_weight_backward(x, weight, dy, options(pad)),
-        )
+        backend_grad::<Self>(x, weight, pad, dy)
     }
 }
 
 fn options(pad: usize) -> ConvOptions<2> {
     ConvOptions::new([1, 1], [pad, pad], [1, 1], 1)
+}
+
+/// `(dx, dweight)` by the backend's own conv backward.
+fn backend_grad<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    pad: usize,
+    dy: FloatTensor<B>,
+) -> (FloatTensor<B>, FloatTensor<B>) {
+    (
+        B::conv2d_x_backward(x.clone(), weight.clone(), dy.clone(), options(pad)),
+        B::conv2d_weight_backward(x, weight, dy, options(pad)),
+    )
 }
 
 /// The sizes of one conv.
@@ -344,10 +354,7 @@ impl FusedConv for Flex {
         dy: FlexTensor,
     ) -> (FlexTensor, FlexTensor) {
         if x.dtype() != DType::F32 {
-            return (
-                Self::conv2d_x_backward(x.clone(), weight.clone(), dy.clone(), options(pad)),
-                Self::conv2d_weight_backward(x, weight, dy, options(pad)),
-            );
+            return backend_grad::<Self>(x, weight, pad, dy);
         }
         let d = Dims::new(&x.shape(), &weight.shape(), pad);
         let (x, weight, dy) = (

@@ -94,13 +94,14 @@ pub fn roi_align(
     let ax: Tensor<3> = Tensor::from_data(TensorData::new(ax, [r, pooled, w]), &device);
     let ax_t = ax.swap_dims(1, 2);
     let idx: Tensor<1, Int> = Tensor::from_data(TensorData::new(idx, [r]), &device);
-    // Rows of a 2-D view: burn-flex gathers and scatter-adds (the backward) whole rows there,
-    // element by element for 4-D tensors (that scatter was 5 % of a SimB encoder's step).
+    // Each RoI's image, `[R, C*H, W]`, gathered as rows of a 2-D view: burn-flex gathers and
+    // scatter-adds (the backward) whole rows there, element by element for 4-D tensors (that
+    // scatter was 5 % of a SimB encoder's step).
     let f = features
         .reshape([m, c * h * w])
         .select(0, idx)
-        .reshape([r, c * h, w]); // each RoI's image, [R, C*H, W]
-                                 // [R*C... ] products: F·Axᵀ then Ay·(F·Axᵀ), batched over RoIs.
+        .reshape([r, c * h, w]);
+    // [R*C... ] products: F·Axᵀ then Ay·(F·Axᵀ), batched over RoIs.
     let fx = f.matmul(ax_t); // [R, C*H, P]
     let fx = fx
         .reshape([r, c, h, pooled])
