@@ -764,8 +764,9 @@ fn describe(k: &Kink) -> String {
     )
 }
 
-/// How many units near their kink one search round tries, nearest first, and how many rounds.
-const KINK_TRIALS: usize = 12;
+/// How many units one search round tries from each of its two orders (see [`resolve_kinks`]),
+/// and how many rounds.
+const KINK_TRIALS: usize = 24;
 const KINK_ROUNDS: usize = 3;
 
 /// Runs `check`; if it fails, looks for head ReLU units within float32 rounding of their kink
@@ -780,10 +781,24 @@ fn resolve_kinks(
     if !first.failed {
         return Ok(first);
     }
-    let mut candidates = kinks.clone();
-    // The units that let the most gradient through or hold the most back first.
+    // Two orders, taken in turn: the units that let the most gradient through or hold the most
+    // back, and the units nearest their kink. Adam scales each step by the gradient's own size,
+    // so after a first step a unit whose derivative carries little gradient can still move a
+    // parameter by a whole learning rate.
     let weight = |k: &Kink| k.upstream.map_or(0.0, f32::abs);
-    candidates.sort_by(|a, b| weight(b).total_cmp(&weight(a)));
+    let mut by_weight = kinks.clone();
+    by_weight.sort_by(|a, b| weight(b).total_cmp(&weight(a)));
+    let nearness = |k: &Kink| k.pre.abs() / k.scale;
+    let mut by_nearness = kinks.clone();
+    by_nearness.sort_by(|a, b| nearness(a).total_cmp(&nearness(b)));
+    let mut candidates: Vec<Kink> = Vec::with_capacity(kinks.len());
+    for (a, b) in by_weight.into_iter().zip(by_nearness) {
+        for k in [a, b] {
+            if !candidates.contains(&k) {
+                candidates.push(k);
+            }
+        }
+    }
     let mut flipped: Vec<Kink> = Vec::new();
     let mut best: Option<Report> = None;
     for _ in 0..KINK_ROUNDS {
@@ -792,7 +807,7 @@ fn resolve_kinks(
         for k in candidates
             .iter()
             .filter(|k| !flipped.contains(k))
-            .take(KINK_TRIALS)
+            .take(2 * KINK_TRIALS)
         {
             let flip: Vec<(usize, usize)> = flipped
                 .iter()
@@ -800,6 +815,10 @@ fn resolve_kinks(
                 .map(|k| (k.call, k.index))
                 .collect();
             let (r, _) = check(&flip)?;
+            if !r.failed {
+                round = Some((*k, r));
+                break;
+            }
             let better = round
                 .as_ref()
                 .map_or(r.ratio < current, |(_, b)| r.ratio < b.ratio);
@@ -843,8 +862,9 @@ fn resolve_kinks(
             let mut out = first;
             out.lines.push(format!(
                 "{} head ReLU units lie within {RELATIVE_TOLERANCE:.0e} of their tensor's scale from the kink; \
-                 none of the {KINK_TRIALS} that carry the most gradient lowers the worst ratio on the other side",
-                kinks.len()
+                 none of the {} that carry the most gradient or lie nearest the kink lowers the worst ratio on the other side",
+                kinks.len(),
+                candidates.len().min(2 * KINK_TRIALS)
             ));
             return Ok(out);
         }

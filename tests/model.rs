@@ -71,6 +71,26 @@ fn official_simb_gradients_match() {
         .any(|l| l.starts_with("gradients: 224 tensors")));
 }
 
+/// Three official training steps (Adam, the warmup schedule, BatchNorm's running statistics) on
+/// the CPU backend. The trajectory passes a rollout ReLU unit through its kink at the second
+/// step: PyTorch's own float64 gradient at rpin's weights after one step differs from the one at
+/// PyTorch's weights there by 4.5e-4 in that unit's channel, and Adam turns that into a whole
+/// learning rate on its weights. With the unit on PyTorch's side everything is within the
+/// README's tolerances (worst ratio 0.26 here); a wrong optimizer would not be mended by it.
+#[test]
+fn official_simb_training_steps_match() {
+    let Some(d) = shared("simb_seed0") else {
+        return;
+    };
+    let r = rpin::parity::run_steps(&d, &Device::flex()).expect("parity run");
+    for l in &r.lines {
+        eprintln!("{l}");
+    }
+    assert!(!r.failed, "SimB training steps out of tolerance");
+    // Other matrix kernels round differently and may meet another unit at its kink.
+    assert!(r.flipped.len() <= 2, "{} units flipped", r.flipped.len());
+}
+
 /// On burn-flex the PHYRE gradients are outside the fixture's tolerance because one ReLU unit of
 /// the rollout lies 1e-6 from its kink, on the other side from PyTorch's: the check must find
 /// that unit and, with it on PyTorch's side, come within the tolerance (the worst ratio falls
