@@ -24,6 +24,20 @@ fn shared(name: &str) -> Option<PathBuf> {
     common::fixture(Path::new(common::REPO).join("../shared/parity").join(name))
 }
 
+/// Runs a gradient or step check on a shared folder and prints its report; `None` where the
+/// folder is missing outside CI.
+fn shared_check(
+    name: &str,
+    check: fn(&Path, &Device) -> Result<rpin::parity::Report, String>,
+) -> Option<rpin::parity::Report> {
+    let d = shared(name)?;
+    let r = check(&d, &Device::flex()).expect("parity run");
+    for l in &r.lines {
+        eprintln!("{l}");
+    }
+    Some(r)
+}
+
 #[test]
 fn a_missing_fixture_fails_under_ci_and_is_skipped_otherwise() {
     let absent = Path::new(common::REPO).join("tests/fixtures/no-such-fixture");
@@ -57,13 +71,9 @@ fn simb_parity_fixture_matches_official_outputs() {
 /// PyTorch's side (see the next test).
 #[test]
 fn official_simb_gradients_match() {
-    let Some(d) = shared("simb_seed0") else {
+    let Some(r) = shared_check("simb_seed0", rpin::parity::run_grads) else {
         return;
     };
-    let r = rpin::parity::run_grads(&d, &Device::flex()).expect("parity run");
-    for l in &r.lines {
-        eprintln!("{l}");
-    }
     assert!(!r.failed, "SimB gradients out of tolerance");
     assert!(r
         .lines
@@ -79,13 +89,9 @@ fn official_simb_gradients_match() {
 /// README's tolerances (worst ratio 0.26 here); a wrong optimizer would not be mended by it.
 #[test]
 fn official_simb_training_steps_match() {
-    let Some(d) = shared("simb_seed0") else {
+    let Some(r) = shared_check("simb_seed0", rpin::parity::run_steps) else {
         return;
     };
-    let r = rpin::parity::run_steps(&d, &Device::flex()).expect("parity run");
-    for l in &r.lines {
-        eprintln!("{l}");
-    }
     assert!(!r.failed, "SimB training steps out of tolerance");
     // Other matrix kernels round differently and may meet another unit at its kink.
     assert!(r.flipped.len() <= 2, "{} units flipped", r.flipped.len());
@@ -97,13 +103,9 @@ fn official_simb_training_steps_match() {
 /// from 17 to 0.98 here). A wrong backward pass would not be mended by one unit.
 #[test]
 fn phyre_gradients_differ_from_official_only_by_a_unit_at_its_kink() {
-    let Some(d) = shared("phyre_seed0") else {
+    let Some(r) = shared_check("phyre_seed0", rpin::parity::run_grads) else {
         return;
     };
-    let r = rpin::parity::run_grads(&d, &Device::flex()).expect("parity run");
-    for l in &r.lines {
-        eprintln!("{l}");
-    }
     assert!(
         r.flipped.len() <= 1,
         "one unit at its kink explains the difference, not {}",
