@@ -33,6 +33,15 @@
 //! stops until an awake body touches it), with an exact early exit once the
 //! whole world sleeps.
 //!
+//! Impacts on static shapes follow Box2D's continuous collision (`b2World::SolveTOI`, module
+//! `world::toi`): rapier only solves contacts that (nearly) touch at the start of a step, so a
+//! falling ball sank into a bar for one step and bounced a step late, 0.4-1.4 px deeper than
+//! Box2D, which changed every later bounce off pegs and ledges (a ball dropped on a peg left it
+//! at another angle). After rapier's step each dynamic body that would pass Box2D's TOI
+//! target distance of a static shape is moved back to the time of impact, its contacts there
+//! are solved as Box2D's TOI step does (position push-out, restitution from the full approach
+//! speed, friction, no warm start) and the rest of the step is integrated.
+//!
 //! Known gap: in one substep a ball rolling down a ramp slips, the more the
 //! faster it spins (spin over speed 0.984 at 73 px/s on 00016:399, where
 //! Box2D's rolls at 1.003), so it reaches what it hits with too little spin.

@@ -6,6 +6,8 @@ use super::action::{check_ball, place_ball, Action, UserBall};
 use super::tasks::{Body, PhyreTask, Shape};
 use crate::sim::SimError;
 
+mod toi;
+
 /// Pixels per Box2D metre (`PIXELS_IN_METER`).
 pub const PIXELS_IN_METER: f32 = 6.0;
 /// World steps per second; one step is 1/60 s.
@@ -157,6 +159,9 @@ pub struct SimParams {
     /// Box2D's `b2Island::Solve` does, instead of rapier's per-substep gravity: with
     /// substeps, free fall then still follows Box2D's one semi-implicit Euler step.
     pub gravity_before_step: bool,
+    /// Box2D's continuous collision against static shapes (`b2World::SolveTOI`) after each
+    /// step: an impact lands at Box2D's time and place instead of a step late and deeper.
+    pub toi: bool,
 }
 
 impl Default for SimParams {
@@ -201,6 +206,7 @@ impl Default for SimParams {
             dynamic_speculative: false,
             island_sleep: true,
             gravity_before_step: false,
+            toi: true,
         }
     }
 }
@@ -250,6 +256,7 @@ impl SimParams {
             "gravity_before_step" => self.gravity_before_step = b()?,
             "friction_in_bias_pass" => self.friction_in_bias_pass = b()?,
             "dynamic_speculative" => self.dynamic_speculative = b()?,
+            "toi" => self.toi = b()?,
             _ => {
                 return Err(SimError::BadArgument(format!(
                     "unknown sim parameter {name:?}"
@@ -445,6 +452,8 @@ pub struct PhyreWorld {
     /// Touching pairs of dynamic bodies (indices into `dynamic`) at the current poses:
     /// the contact graph Box2D's next step builds its islands from.
     touching: Vec<(usize, usize)>,
+    /// Static colliders with their bounding boxes, for the TOI search.
+    statics: Vec<(ColliderHandle, Aabb)>,
 }
 
 impl PhyreWorld {
@@ -576,7 +585,15 @@ impl PhyreWorld {
             still,
             asleep,
             touching: Vec::new(),
+            statics: Vec::new(),
         };
+        w.statics = w
+            .world
+            .colliders
+            .iter()
+            .filter(|(_, c)| c.parent().is_some_and(|p| !w.world.bodies[p].is_dynamic()))
+            .map(|(h, c)| (h, c.compute_aabb()))
+            .collect();
         w.dynamic_colliders = w
             .dynamic
             .iter()
@@ -601,6 +618,15 @@ impl PhyreWorld {
                 }
             }
         }
+        let starts: Vec<Option<Pose>> = if self.params.toi {
+            self.dynamic
+                .iter()
+                .zip(&self.asleep)
+                .map(|(h, s)| s.is_none().then(|| *self.world.bodies[*h].position()))
+                .collect()
+        } else {
+            Vec::new()
+        };
         if self.params.uses_hook() {
             self.world.step_with_events(&self.hooks, &());
         } else {
@@ -614,6 +640,9 @@ impl PhyreWorld {
                 rb.set_linvel(Vector::ZERO, false);
                 rb.set_angvel(0.0, false);
             }
+        }
+        if self.params.toi {
+            self.solve_toi(&starts);
         }
     }
 
