@@ -454,6 +454,8 @@ pub struct PhyreWorld {
     touching: Vec<(usize, usize)>,
     /// Static colliders with their bounding boxes, for the TOI search.
     statics: Vec<(ColliderHandle, Aabb)>,
+    /// Per dynamic body: its pose at the start of the step, unless asleep (for the TOI).
+    starts: Vec<Option<Pose>>,
 }
 
 impl PhyreWorld {
@@ -586,6 +588,7 @@ impl PhyreWorld {
             asleep,
             touching: Vec::new(),
             statics: Vec::new(),
+            starts: Vec::new(),
         };
         w.statics = w
             .world
@@ -618,15 +621,16 @@ impl PhyreWorld {
                 }
             }
         }
-        let starts: Vec<Option<Pose>> = if self.params.toi {
-            self.dynamic
-                .iter()
-                .zip(&self.asleep)
-                .map(|(h, s)| s.is_none().then(|| *self.world.bodies[*h].position()))
-                .collect()
-        } else {
-            Vec::new()
-        };
+        if self.params.toi {
+            self.starts.clear();
+            let bodies = &self.world.bodies;
+            self.starts.extend(
+                self.dynamic
+                    .iter()
+                    .zip(&self.asleep)
+                    .map(|(h, s)| s.is_none().then(|| *bodies[*h].position())),
+            );
+        }
         if self.params.uses_hook() {
             self.world.step_with_events(&self.hooks, &());
         } else {
@@ -642,7 +646,7 @@ impl PhyreWorld {
             }
         }
         if self.params.toi {
-            self.solve_toi(&starts);
+            self.solve_toi();
         }
     }
 

@@ -123,12 +123,12 @@ fn cross(a: Vector, b: Vector) -> f32 {
 }
 
 impl PhyreWorld {
-    /// After rapier's step: Box2D's TOI events for every awake dynamic body that started the
-    /// step at `starts` (its pose then).
-    pub(super) fn solve_toi(&mut self, starts: &[Option<Pose>]) {
-        for (k, start) in starts.iter().enumerate() {
-            if let Some(p0) = start {
-                self.toi_body(k, *p0);
+    /// After rapier's step: Box2D's TOI events for every awake dynamic body, from its pose at
+    /// the start of the step (`starts`).
+    pub(super) fn solve_toi(&mut self) {
+        for k in 0..self.starts.len() {
+            if let Some(p0) = self.starts[k] {
+                self.toi_body(k, p0);
             }
         }
     }
@@ -147,7 +147,7 @@ impl PhyreWorld {
                 rb.angvel(),
             )
         };
-        let cols = self.dynamic_colliders[k].clone();
+        let cols = &self.dynamic_colliders[k];
         let mut sweep = Sweep {
             local_com,
             c0: p0 * local_com,
@@ -158,13 +158,13 @@ impl PhyreWorld {
         };
         let mut changed = false;
         for _ in 0..MAX_SUB_STEPS {
-            let Some(alpha) = self.earliest_impact(&cols, &sweep) else {
+            let Some(alpha) = self.earliest_impact(cols, &sweep) else {
                 break;
             };
             // Advance to the impact, solve the contacts there, integrate the rest of the step.
             let at = sweep.pose(alpha);
             let (mut c, mut a) = (at * local_com, at.rotation.angle());
-            let contacts = self.static_contacts(&cols, &at, local_com);
+            let contacts = self.static_contacts(cols, &at, local_com);
             if contacts.is_empty() {
                 break;
             }
