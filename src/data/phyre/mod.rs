@@ -45,6 +45,9 @@ pub struct GenSettings {
     /// Valid candidate actions simulated per task at most while looking for solved ones.
     pub attempts: usize,
     pub seed: u64,
+    /// The sandbox's [`SANDBOX_REVISION`](crate::sim::phyre::world::SANDBOX_REVISION): samples
+    /// simulated by an older sandbox are simulated again.
+    pub sandbox: u32,
 }
 
 impl GenSettings {
@@ -77,6 +80,7 @@ impl GenSettings {
             solved_per_task: DEFAULT_SOLVED_PER_TASK,
             attempts: ATTEMPTS_PER_SAMPLE * DEFAULT_SOLVED_PER_TASK,
             seed: 0,
+            sandbox: crate::sim::phyre::world::SANDBOX_REVISION,
         }
     }
 }

@@ -8,6 +8,10 @@ use crate::sim::SimError;
 
 mod toi;
 
+/// Revision of the default sandbox's physics, raised whenever a change moves trajectories, so
+/// that data simulated before is not taken for its output (2: Box2D's time of impact).
+pub const SANDBOX_REVISION: u32 = 2;
+
 /// Pixels per Box2D metre (`PIXELS_IN_METER`).
 pub const PIXELS_IN_METER: f32 = 6.0;
 /// World steps per second; one step is 1/60 s.
