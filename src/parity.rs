@@ -771,9 +771,10 @@ const KINK_ROUNDS: usize = 3;
 
 /// Runs `check`; if it fails, looks for head ReLU units within float32 rounding of their kink
 /// that explain the failure: greedily, per round the first unit with which the check passes or
-/// else the one whose other side lowers the worst ratio most, until the check passes. Any such unit's derivative is decided by summation order alone, so
-/// a backend whose sums round differently from PyTorch's may take the other side of it; a
-/// wrong backward pass is not mended by a unit or two.
+/// else the one whose other side lowers the worst ratio most, until the check passes. Any such
+/// unit's derivative is decided by summation order alone, so a backend whose sums round
+/// differently from PyTorch's may take the other side of it; a wrong backward pass is not mended
+/// by a unit or two.
 fn resolve_kinks(
     check: impl Fn(&[(usize, usize)]) -> Result<(Report, Vec<Kink>), String>,
 ) -> Result<Report, String> {

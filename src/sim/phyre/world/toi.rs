@@ -100,6 +100,15 @@ impl Touch {
     }
 }
 
+/// Box2D's skin around a shape: `b2_polygonRadius` on polygons, none on circles.
+fn skin(shape: &dyn Shape) -> f32 {
+    if shape.as_ball().is_some() {
+        0.0
+    } else {
+        POLYGON_RADIUS
+    }
+}
+
 /// Radius of a circle, 0 for a polygon: parry's distances are to the circle's edge, Box2D's
 /// to its centre.
 fn circle_radius(shape: &dyn Shape) -> f32 {
@@ -168,56 +177,51 @@ impl PhyreWorld {
             if contacts.is_empty() {
                 break;
             }
-            let mut points: Vec<Point> = contacts
-                .into_iter()
-                .map(|touch| Point {
-                    touch,
-                    rb: Vector::ZERO,
-                    normal_mass: 0.0,
-                    tangent_mass: 0.0,
-                    bias: 0.0,
-                    normal_impulse: 0.0,
-                    tangent_impulse: 0.0,
-                })
-                .collect();
             // b2ContactSolver::SolveTOIPositionConstraints: push out along the normals until
             // no point is deeper than 1.5 linear slops.
             for _ in 0..POSITION_ITERATIONS {
                 let mut min_sep = 0.0f32;
-                for p in &points {
-                    let (pb, sep) = p.touch.at(c, a);
+                for touch in &contacts {
+                    let (pb, sep) = touch.at(c, a);
                     min_sep = min_sep.min(sep);
                     let cc =
                         (TOI_BAUMGARTE * (sep + LINEAR_SLOP)).clamp(-MAX_LINEAR_CORRECTION, 0.0);
-                    let rn = cross(pb - c, p.touch.normal);
+                    let rn = cross(pb - c, touch.normal);
                     let kk = inv_m + inv_i * rn * rn;
                     let imp = if kk > 0.0 { -cc / kk } else { 0.0 };
-                    c += p.touch.normal * (inv_m * imp);
+                    c += touch.normal * (inv_m * imp);
                     a += inv_i * rn * imp;
                 }
                 if min_sep >= -1.5 * LINEAR_SLOP {
                     break;
                 }
             }
-            for p in &mut points {
-                p.rb = p.touch.world_point(c, a) - c;
-            }
             // b2ContactSolver::InitializeVelocityConstraints (no warm start in a TOI step).
-            for p in &mut points {
-                let rn = cross(p.rb, p.touch.normal);
-                let kn = inv_m + inv_i * rn * rn;
-                p.normal_mass = if kn > 0.0 { 1.0 / kn } else { 0.0 };
-                let t = Vector::new(p.touch.normal.y, -p.touch.normal.x);
-                let rt = cross(p.rb, t);
-                let kt = inv_m + inv_i * rt * rt;
-                p.tangent_mass = if kt > 0.0 { 1.0 / kt } else { 0.0 };
-                let vrel = (v + Vector::new(-w * p.rb.y, w * p.rb.x)).dot(p.touch.normal);
-                p.bias = if vrel < -VELOCITY_THRESHOLD {
-                    -RESTITUTION * vrel
-                } else {
-                    0.0
-                };
-            }
+            let mut points: Vec<Point> = contacts
+                .into_iter()
+                .map(|touch| {
+                    let rb = touch.world_point(c, a) - c;
+                    let rn = cross(rb, touch.normal);
+                    let kn = inv_m + inv_i * rn * rn;
+                    let t = Vector::new(touch.normal.y, -touch.normal.x);
+                    let rt = cross(rb, t);
+                    let kt = inv_m + inv_i * rt * rt;
+                    let vrel = (v + Vector::new(-w * rb.y, w * rb.x)).dot(touch.normal);
+                    Point {
+                        touch,
+                        rb,
+                        normal_mass: if kn > 0.0 { 1.0 / kn } else { 0.0 },
+                        tangent_mass: if kt > 0.0 { 1.0 / kt } else { 0.0 },
+                        bias: if vrel < -VELOCITY_THRESHOLD {
+                            -RESTITUTION * vrel
+                        } else {
+                            0.0
+                        },
+                        normal_impulse: 0.0,
+                        tangent_impulse: 0.0,
+                    }
+                })
+                .collect();
             // b2ContactSolver::SolveVelocityConstraints, velocity iterations of the step.
             for _ in 0..VELOCITY_ITERATIONS {
                 for p in &mut points {
@@ -332,12 +336,12 @@ impl PhyreWorld {
             let local = *col.position_wrt_parent().unwrap_or(&Pose::IDENTITY);
             let p = *pose * local;
             let shape = col.shape();
-            let skin_b = proxy_radius(shape) - circle_radius(shape);
+            let skin_b = skin(shape);
             let ball_b = shape.as_ball().map(|b| b.radius);
             for &(sh, _) in &self.statics {
                 let s = &self.world.colliders[sh];
                 let (sp, ss) = (s.position(), s.shape());
-                let skin_a = proxy_radius(ss) - circle_radius(ss);
+                let skin_a = skin(ss);
                 let skins = skin_a + skin_b;
                 manifold.clear();
                 let pos12 = sp.inv_mul(&p);
