@@ -398,6 +398,40 @@ fn unrolled_and_conv_interaction_paths_agree() {
     assert!(diff < 1e-4, "paths differ by {diff}");
 }
 
+/// The rollout spread over the pool's threads (`rollout_in_lanes`: each thread keeps some of
+/// the history slots for the whole rollout) predicts exactly what the rollout on one thread
+/// does, whatever the number of threads.
+#[test]
+fn rollout_on_threads_predicts_what_one_thread_does() {
+    use rpin::data::simb::{fill_batch, SimbSet};
+    use rpin::data::to_device;
+    use rpin::sim::simb::SimbConfig;
+    let d = Device::flex();
+    let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
+    let model = load_bytes(&official, Some(&RpinConfig::simb()), &d).unwrap();
+    let set = SimbSet::generate(&SimbConfig::with_balls(3), 2, 77).unwrap();
+    let hb = fill_batch(&set, &[(0, 5), (1, 9)], &[], 4, 8, 3);
+    let (b, _) = to_device(&hb, &d);
+    let on = |threads: usize| -> Vec<f32> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let out = model.forward(&b, 8, false, None).unwrap();
+            out.boxes
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .unwrap()
+        })
+    };
+    let one = on(1);
+    for threads in [2, 3, 5] {
+        assert_eq!(on(threads), one, "{threads} threads");
+    }
+}
+
 /// A success probability that saturates to exactly 0 or 1 gives a finite loss and gradient
 /// (PyTorch's clamped BCE), never NaN.
 #[test]

@@ -60,7 +60,7 @@ async function main() {
     // WebGPU warms up on a 2-step rollout (that compiles every shader).
     const eng = gpu ? gpuEngine : engine;
     const r = await eng.call("bench", { backend: b, n: runs, warm: gpu ? 1 : 3, warmSteps: gpu ? 2 : 20, steps: 20, balls: 3 });
-    out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3 } };
+    out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3, times_ms: r.times } };
     first[b] = r.first;
     row(b, "SimB", r);
     const phyreUrl = params.get("phyre_weights") || (built0 && built0.weights && built0.weights.phyre);

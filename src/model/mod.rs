@@ -46,3 +46,43 @@ pub(crate) fn in_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         f()
     }
 }
+
+/// The pool's threads, held for one rollout in lanes (`on_every_thread`).
+pub(crate) struct Lanes {
+    pub count: usize,
+    _held: std::sync::MutexGuard<'static, ()>,
+}
+
+/// The pool's threads as lanes for a rollout of `slots` history slots: where the build has a
+/// pool of 2 to `slots` threads and no other rollout holds them. Lanes wait for each other at
+/// barriers, so two rollouts in lanes at once could each hold a thread the other waits for.
+pub(crate) fn lanes(slots: usize) -> Option<Lanes> {
+    #[cfg(any(feature = "native", feature = "web-threads"))]
+    {
+        static HELD: std::sync::Mutex<()> = std::sync::Mutex::new(());
+        let count = rayon::current_num_threads();
+        if !(2..=slots).contains(&count) {
+            return None;
+        }
+        let held = HELD.try_lock().ok()?;
+        Some(Lanes { count, _held: held })
+    }
+    #[cfg(not(any(feature = "native", feature = "web-threads")))]
+    {
+        let _ = slots;
+        None
+    }
+}
+
+/// `f(lane)` once on every thread of the pool, all at the same time (`lane` < the pool's
+/// threads).
+pub(crate) fn on_every_thread(f: impl Fn(usize) + Sync) {
+    #[cfg(any(feature = "native", feature = "web-threads"))]
+    {
+        rayon::broadcast(|ctx| f(ctx.index()));
+    }
+    #[cfg(not(any(feature = "native", feature = "web-threads")))]
+    {
+        f(0)
+    }
+}

@@ -398,9 +398,13 @@ impl Rpin {
         // Inference runs on the thread pool, so that its parallel parts fork from a pool thread
         // instead of handing work in from outside each time.
         if self.device().is_autodiff() {
-            self.run(batch, num_rollouts, train, trace)
+            self.run(batch, num_rollouts, train, trace, 1)
         } else {
-            super::in_pool(|| self.run(batch, num_rollouts, train, trace))
+            // The rollout runs in lanes where it can have the pool's threads to itself (see
+            // `rollout_in_lanes`).
+            let lanes = super::lanes(self.cfg.input_size);
+            let count = lanes.as_ref().map_or(1, |l| l.count);
+            super::in_pool(|| self.run(batch, num_rollouts, train, trace, count))
         }
     }
 
@@ -410,6 +414,7 @@ impl Rpin {
         num_rollouts: usize,
         train: bool,
         mut trace: Option<&mut Trace>,
+        lanes: usize,
     ) -> Result<Outputs, String> {
         let cfg = &self.cfg;
         let [b, n, c, h, w] = batch.images.dims();
@@ -475,30 +480,35 @@ impl Rpin {
             vec![]
         };
         let mut states = Vec::with_capacity(num_rollouts);
-        for step in 0..num_rollouts {
-            let work: Vec<_> = slots.iter().zip(&prepared.graph).collect();
-            let slot_net = |(s, g): &(&Tensor<2>, &PreparedNet)| g.forward((*s).clone(), b, &pairs);
-            let c: Vec<Tensor<2>> = if parallel {
-                super::par_map(&work, slot_net)
-            } else {
-                work.iter().map(slot_net).collect()
-            };
-            if step == 0 {
-                if let Some(t) = trace.as_deref_mut() {
-                    t.graph0 = Some(c[0].clone().reshape([b * o, d, p, p]));
+        if parallel && trace.is_none() && lanes > 1 {
+            states = rollout_in_lanes(&prepared, slots, num_rollouts, b, &pairs, lanes);
+        } else {
+            for step in 0..num_rollouts {
+                let work: Vec<_> = slots.iter().zip(&prepared.graph).collect();
+                let slot_net =
+                    |(s, g): &(&Tensor<2>, &PreparedNet)| g.forward((*s).clone(), b, &pairs);
+                let c: Vec<Tensor<2>> = if parallel {
+                    super::par_map(&work, slot_net)
+                } else {
+                    work.iter().map(slot_net).collect()
+                };
+                if step == 0 {
+                    if let Some(t) = trace.as_deref_mut() {
+                        t.graph0 = Some(c[0].clone().reshape([b * o, d, p, p]));
+                    }
                 }
-            }
-            // Channel concatenation of the slots is concatenation of the flattened states.
-            let s = chain(&prepared.predictor, Tensor::cat(c, 1));
-            if step == 0 {
-                if let Some(t) = trace.as_deref_mut() {
-                    t.tensors
-                        .push(("step0_state".into(), s.clone().reshape([b * o, d, p, p])));
+                // Channel concatenation of the slots is concatenation of the flattened states.
+                let s = chain(&prepared.predictor, Tensor::cat(c, 1));
+                if step == 0 {
+                    if let Some(t) = trace.as_deref_mut() {
+                        t.tensors
+                            .push(("step0_state".into(), s.clone().reshape([b * o, d, p, p])));
+                    }
                 }
+                states.push(s.clone());
+                slots.remove(0);
+                slots.push(s);
             }
-            states.push(s.clone());
-            slots.remove(0);
-            slots.push(s);
         }
         // The decoders read each step's state and feed nothing back, so they run once on all
         // steps: one matmul of T*B*O rows instead of T thin ones.
@@ -549,4 +559,47 @@ impl Rpin {
             score,
         })
     }
+}
+
+/// The rollout with the history slots' networks spread over `lanes` pool threads that stay in
+/// it from the first step to the last, meeting at a barrier twice a step (slot outputs ready;
+/// next state ready). Forking every step instead left the second thread asleep whenever
+/// rayon's wake-up came later than the first thread ran out of work, so steps often ran on one
+/// thread.
+fn rollout_in_lanes(
+    prepared: &Prepared,
+    slots: Vec<Tensor<2>>,
+    steps: usize,
+    b: usize,
+    pairs: &Pairs,
+    lanes: usize,
+) -> Vec<Tensor<2>> {
+    let n = slots.len();
+    let history = Mutex::new(slots);
+    let outputs: Mutex<Vec<Option<Tensor<2>>>> = Mutex::new(vec![None; n]);
+    let barrier = std::sync::Barrier::new(lanes);
+    fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+        m.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+    super::on_every_thread(|lane| {
+        for step in 0..steps {
+            for j in (lane..n).step_by(lanes) {
+                let s = lock(&history)[step + j].clone();
+                let c = prepared.graph[j].forward(s, b, pairs);
+                lock(&outputs)[j] = Some(c);
+            }
+            barrier.wait();
+            if lane == 0 {
+                let c: Vec<Tensor<2>> = lock(&outputs)
+                    .iter_mut()
+                    .map(|c| c.take().expect("every slot's lane has run"))
+                    .collect();
+                let s = chain(&prepared.predictor, Tensor::cat(c, 1));
+                lock(&history).push(s);
+            }
+            barrier.wait();
+        }
+    });
+    let mut history = history.into_inner().unwrap_or_else(PoisonError::into_inner);
+    history.split_off(n)
 }
