@@ -293,6 +293,9 @@ pub enum Kernel {
     },
 }
 
+/// Most states (rows) for which `Kernel::Patches` gathers single floats rather than rows.
+const FEW_STATES: usize = 8;
+
 impl Kernel {
     /// A stride-1, size-preserving conv kernel `[Cout, Cin, k, k]` on `p x p` states; `unroll`
     /// as in `Conv::flat`.
@@ -338,10 +341,17 @@ impl Kernel {
                 let [n, _] = x.dims();
                 let [cout, ckk] = w.dims();
                 let pp = p * p;
-                let zero = Tensor::zeros([1, n], &x.device());
-                let patches = Tensor::cat(vec![x.transpose(), zero], 0)
-                    .select(0, (**index).clone())
-                    .reshape([ckk, pp * n]);
+                let index = (**index).clone();
+                let patches = if n <= FEW_STATES && !x.device().is_autodiff() {
+                    // Gathering rows of n floats costs a copy call per row: for a few states,
+                    // gathering single floats and transposing the patches once is cheaper.
+                    let zero = Tensor::zeros([n, 1], &x.device());
+                    Tensor::cat(vec![x, zero], 1).select(1, index).transpose()
+                } else {
+                    let zero = Tensor::zeros([1, n], &x.device());
+                    Tensor::cat(vec![x.transpose(), zero], 0).select(0, index)
+                }
+                .reshape([ckk, pp * n]);
                 w.clone()
                     .matmul(patches)
                     .reshape([cout * pp, n])
