@@ -1,7 +1,8 @@
 // Benchmark: 50 SimB (and 20 PHYRE, when available) predictions per backend; medians in
 // window.rpinBench = {simb_ms, phyre_ms, backend, backends: {cpu: {...}, webgpu: {...}}, ...}.
 // ?n=N sets the SimB runs, ?gpu_n=N the WebGPU runs of both models, ?backend=cpu skips WebGPU,
-// ?threads=0 runs the CPU on one thread where the threaded package would be used.
+// ?threads=0 runs the CPU on one thread where the threaded package would be used, ?warm=N sets
+// the CPU's untimed warm-up predictions (20).
 import { Engine, manifest, webgpuAvailable } from "./client.js";
 
 const $ = (id) => document.getElementById(id);
@@ -57,9 +58,13 @@ async function main() {
     const gpu = b === "webgpu";
     const runs = gpu ? gpuN || n : n;
     status(`SimB on ${b}: ${runs} predictions…`);
-    // WebGPU warms up on a 2-step rollout (that compiles every shader).
+    // WebGPU warms up on a 2-step rollout (that compiles every shader). The CPU warms up on 20
+    // predictions: V8 recompiles the module's hot functions with its optimising tier in the
+    // background while the first 10-15 run (those took 1.5-3x as long here), and a drag runs
+    // on the optimised code. ?warm=N sets it.
     const eng = gpu ? gpuEngine : engine;
-    const r = await eng.call("bench", { backend: b, n: runs, warm: gpu ? 1 : 3, warmSteps: gpu ? 2 : 20, steps: 20, balls: 3 });
+    const warm = gpu ? 1 : Number(params.get("warm") || 20);
+    const r = await eng.call("bench", { backend: b, n: runs, warm, warmSteps: gpu ? 2 : 20, steps: 20, balls: 3 });
     out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3, times_ms: r.times } };
     first[b] = r.first;
     row(b, "SimB", r);
