@@ -563,9 +563,9 @@ impl Rpin {
 
 /// The rollout with the history slots' networks spread over `lanes` pool threads that stay in
 /// it from the first step to the last, meeting at a barrier twice a step (slot outputs ready;
-/// next state ready). Forking every step instead left the second thread asleep whenever
-/// rayon's wake-up came later than the first thread ran out of work, so steps often ran on one
-/// thread.
+/// next state ready). Forking every step instead runs a step on one thread whenever the
+/// other's wake-up comes later than the first runs out of work; in the browser the lanes were
+/// faster in every interleaved comparison.
 fn rollout_in_lanes(
     prepared: &Prepared,
     slots: Vec<Tensor<2>>,
