@@ -363,29 +363,41 @@ fn forward_rejects_bad_inputs_with_errors() {
     assert!(e.contains("at least one step"), "{e}");
 }
 
+/// The official SimB fixture's weights.
+fn official_simb(d: &Device) -> Rpin {
+    let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
+    load_bytes(&official, Some(&RpinConfig::simb()), d).unwrap()
+}
+
+/// `model`'s predicted boxes, flat, for SimB `windows` (k = 4 frames, `steps` targets).
+fn predicted_boxes(
+    model: &Rpin,
+    set: &rpin::data::simb::SimbSet,
+    windows: &[(usize, usize)],
+    steps: usize,
+    d: &Device,
+) -> Vec<f32> {
+    let hb = rpin::data::simb::fill_batch(set, windows, &[], 4, steps, 3);
+    let (b, _) = rpin::data::to_device(&hb, d);
+    let out = model.forward(&b, steps, false, None).unwrap();
+    out.boxes
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap()
+}
+
 /// Large batches run the SimB interaction networks as unrolled matrices, small ones as convs:
 /// both must give the same predictions.
 #[test]
 fn unrolled_and_conv_interaction_paths_agree() {
-    use rpin::data::simb::{fill_batch, SimbSet};
-    use rpin::data::to_device;
+    use rpin::data::simb::SimbSet;
     use rpin::sim::simb::SimbConfig;
     let d = Device::flex();
-    let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
-    let model = load_bytes(&official, Some(&RpinConfig::simb()), &d).unwrap();
+    let model = official_simb(&d);
     let set = SimbSet::generate(&SimbConfig::with_balls(3), 96, 77).unwrap();
     let windows: Vec<(usize, usize)> = (0..96).map(|v| (v, v % 50)).collect();
-    let (k, t) = (4, 6);
-    let predict = |w: &[(usize, usize)]| -> Vec<f32> {
-        let hb = fill_batch(&set, w, &[], k, t, 3);
-        let (b, _) = to_device(&hb, &d);
-        let out = model.forward(&b, t, false, None).unwrap();
-        out.boxes
-            .into_data()
-            .convert::<f32>()
-            .try_into_vec::<f32>()
-            .unwrap()
-    };
+    let predict = |w: &[(usize, usize)]| predicted_boxes(&model, &set, w, 6, &d);
     let whole = predict(&windows); // 288 state rows: unrolled (from 256, `UNROLL_ROWS`)
     let single: Vec<f32> = windows.iter().flat_map(|w| predict(&[*w])).collect(); // 3 rows: conv
     assert_eq!(whole.len(), single.len());
@@ -403,28 +415,17 @@ fn unrolled_and_conv_interaction_paths_agree() {
 /// does, whatever the number of threads.
 #[test]
 fn rollout_on_threads_predicts_what_one_thread_does() {
-    use rpin::data::simb::{fill_batch, SimbSet};
-    use rpin::data::to_device;
+    use rpin::data::simb::SimbSet;
     use rpin::sim::simb::SimbConfig;
     let d = Device::flex();
-    let official = std::fs::read(fixture().join("weights.safetensors")).unwrap();
-    let model = load_bytes(&official, Some(&RpinConfig::simb()), &d).unwrap();
+    let model = official_simb(&d);
     let set = SimbSet::generate(&SimbConfig::with_balls(3), 2, 77).unwrap();
-    let hb = fill_batch(&set, &[(0, 5), (1, 9)], &[], 4, 8, 3);
-    let (b, _) = to_device(&hb, &d);
     let on = |threads: usize| -> Vec<f32> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
-        pool.install(|| {
-            let out = model.forward(&b, 8, false, None).unwrap();
-            out.boxes
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .unwrap()
-        })
+        pool.install(|| predicted_boxes(&model, &set, &[(0, 5), (1, 9)], 8, &d))
     };
     let one = on(1);
     for threads in [2, 3, 5] {

@@ -31,6 +31,9 @@ async function main() {
   const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: params.get("threads") !== "0" && built0 && built0.threads });
   Object.assign(out, { version: info.version, simd: info.simd, threads: info.threads, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
+  // As with ?n=, a value that is not a count falls back to the default (0 is a count here).
+  const warmParam = Number(params.get("warm"));
+  const cpuWarm = params.has("warm") && Number.isInteger(warmParam) && warmParam >= 0 ? warmParam : 20;
   const gpuN = Number(params.get("gpu_n")) || 0; // 0: as many as on the CPU
   const backends = ["cpu"];
   const first = {}; // backend -> its prediction for the first measured table (seed 1000)
@@ -63,7 +66,7 @@ async function main() {
     // background while the first 10-15 run (those took 1.5-3x as long here), and a drag runs
     // on the optimised code. ?warm=N sets it.
     const eng = gpu ? gpuEngine : engine;
-    const warm = gpu ? 1 : Number(params.get("warm") || 20);
+    const warm = gpu ? 1 : cpuWarm;
     const r = await eng.call("bench", { backend: b, n: runs, warm, warmSteps: gpu ? 2 : 20, steps: 20, balls: 3 });
     out.backends[b] = { simb_ms: r.median_ms, simb: { n: r.n, min_ms: r.min_ms, max_ms: r.max_ms, steps: 20, balls: 3, times_ms: r.times } };
     first[b] = r.first;

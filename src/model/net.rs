@@ -401,8 +401,11 @@ impl Rpin {
             self.run(batch, num_rollouts, train, trace, 1)
         } else {
             // The rollout runs in lanes where it can have the pool's threads to itself (see
-            // `rollout_in_lanes`).
-            let lanes = super::lanes(self.cfg.input_size);
+            // `rollout_in_lanes`); a traced one records its first step on the way.
+            let lanes = trace
+                .is_none()
+                .then(|| super::lanes(self.cfg.input_size))
+                .flatten();
             let count = lanes.as_ref().map_or(1, |l| l.count);
             super::in_pool(|| self.run(batch, num_rollouts, train, trace, count))
         }
@@ -480,7 +483,7 @@ impl Rpin {
             vec![]
         };
         let mut states = Vec::with_capacity(num_rollouts);
-        if parallel && trace.is_none() && lanes > 1 {
+        if lanes > 1 {
             states = rollout_in_lanes(&prepared, slots, num_rollouts, b, &pairs, lanes);
         } else {
             for step in 0..num_rollouts {
