@@ -86,3 +86,55 @@ pub(crate) fn on_every_thread(f: impl Fn(usize) + Sync) {
         f(0)
     }
 }
+
+/// A barrier for the rollout's lanes that spins briefly before it sleeps: a step is about a
+/// millisecond, and waking a sleeping thread (a futex in the browser's workers) can take a
+/// good part of that, while the other lane is usually a few microseconds behind.
+pub(crate) struct StepBarrier {
+    lanes: usize,
+    arrived: std::sync::atomic::AtomicUsize,
+    generation: std::sync::atomic::AtomicUsize,
+    sleep: std::sync::Mutex<()>,
+    wake: std::sync::Condvar,
+}
+
+impl StepBarrier {
+    /// Spins before sleeping (about 50-100 microseconds here).
+    const SPINS: usize = 20_000;
+
+    pub(crate) fn new(lanes: usize) -> Self {
+        StepBarrier {
+            lanes,
+            arrived: Default::default(),
+            generation: Default::default(),
+            sleep: Default::default(),
+            wake: Default::default(),
+        }
+    }
+
+    pub(crate) fn wait(&self) {
+        use std::sync::atomic::Ordering::{AcqRel, Acquire, Relaxed, Release};
+        use std::sync::PoisonError;
+        let generation = self.generation.load(Acquire);
+        if self.arrived.fetch_add(1, AcqRel) + 1 == self.lanes {
+            // The count is reset before the generation moves on, so a lane that sees the new
+            // generation and arrives at the next barrier counts from zero.
+            self.arrived.store(0, Relaxed);
+            let _held = self.sleep.lock().unwrap_or_else(PoisonError::into_inner);
+            self.generation.fetch_add(1, Release);
+            self.wake.notify_all();
+            return;
+        }
+        for _ in 0..Self::SPINS {
+            if self.generation.load(Acquire) != generation {
+                return;
+            }
+            std::hint::spin_loop();
+        }
+        // Checked under the lock that the last lane moves the generation under: no lost wake-up.
+        let mut held = self.sleep.lock().unwrap_or_else(PoisonError::into_inner);
+        while self.generation.load(Acquire) == generation {
+            held = self.wake.wait(held).unwrap_or_else(PoisonError::into_inner);
+        }
+    }
+}

@@ -2,6 +2,7 @@
 //! history slot, predictor, and the box / mask / success heads. The rollout stays in feature
 //! space.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, PoisonError};
 
 use burn::tensor::activation::sigmoid;
@@ -11,7 +12,7 @@ use super::backbone::Hourglass;
 use super::config::RpinConfig;
 use super::interaction::{InterNet, Pairs, PreparedNet};
 use super::kinks::relu;
-use super::layers::{chain, join, Conv, ConvRelu, FlatLayer, Init, Lin, Visitor};
+use super::layers::{chain, join, Conv, ConvRelu, FlatLayer, Init, Kernel, Lin, Visitor};
 use super::roi_align::{roi_align, Roi};
 
 pub struct Rpin {
@@ -41,7 +42,65 @@ struct Prepared {
     unroll: bool,
     roi2state: Vec<FlatLayer>,
     graph: Vec<PreparedNet>,
-    predictor: Vec<FlatLayer>,
+    predictor: Predictor,
+}
+
+/// The predictor on flattened states. Its first layer is a 1x1 conv over the history slots'
+/// outputs side by side, so it is a sum of one part per slot: at inference each slot's thread
+/// applies its own part, and what is left (the sum, the bias, ReLU) is small enough for every
+/// lane to do, without waiting for one thread to do it.
+#[derive(Clone)]
+enum Predictor {
+    /// One conv on the concatenated slot outputs (one wide matmul), for training.
+    Whole(Vec<FlatLayer>),
+    Parts {
+        parts: Vec<Kernel>,
+        bias: Tensor<1>,
+        rest: Vec<FlatLayer>,
+    },
+}
+
+impl Predictor {
+    fn new(layers: &[Conv], slots: usize, p: usize, unroll: bool, whole: bool) -> Self {
+        if whole {
+            return Predictor::Whole(layers.iter().map(|c| c.flat(p, unroll)).collect());
+        }
+        let first = &layers[0];
+        let [cout, cin, k, _] = first.weight.dims();
+        let d = cin / slots;
+        Predictor::Parts {
+            parts: (0..slots)
+                .map(|j| {
+                    let w = first
+                        .weight
+                        .clone()
+                        .slice([0..cout, j * d..(j + 1) * d, 0..k, 0..k]);
+                    Kernel::conv(&w, first.padding, p, unroll)
+                })
+                .collect(),
+            bias: first.flat_bias(p),
+            rest: layers[1..].iter().map(|c| c.flat(p, unroll)).collect(),
+        }
+    }
+
+    /// What slot `j`'s output `c` contributes (`c` itself for the whole conv).
+    fn part(&self, j: usize, c: Tensor<2>) -> Tensor<2> {
+        match self {
+            Predictor::Whole(_) => c,
+            Predictor::Parts { parts, .. } => parts[j].apply(c),
+        }
+    }
+
+    /// The next state from every slot's `part`, in slot order.
+    fn state(&self, parts: Vec<Tensor<2>>) -> Tensor<2> {
+        match self {
+            Predictor::Whole(layers) => chain(layers, Tensor::cat(parts, 1)),
+            Predictor::Parts { bias, rest, .. } => {
+                let sum = parts.into_iter().reduce(|a, b| a + b).expect("a slot");
+                chain(rest, relu(sum + bias.clone().unsqueeze::<2>()))
+            }
+        }
+    }
 }
 
 /// One batch of model inputs.
@@ -287,7 +346,13 @@ impl Rpin {
             unroll,
             roi2state: self.roi2state.flat(p, unroll),
             graph: self.graph.iter().map(|g| g.prepare(p, unroll)).collect(),
-            predictor: self.predictor.flat(p, unroll),
+            predictor: Predictor::new(
+                &self.predictor.layers,
+                self.cfg.input_size,
+                p,
+                unroll,
+                self.device().is_autodiff(),
+            ),
         };
         if !self.device().is_autodiff() {
             *cache = Some(prepared.clone());
@@ -487,21 +552,25 @@ impl Rpin {
             states = rollout_in_lanes(&prepared, slots, num_rollouts, b, &pairs, lanes);
         } else {
             for step in 0..num_rollouts {
-                let work: Vec<_> = slots.iter().zip(&prepared.graph).collect();
-                let slot_net =
-                    |(s, g): &(&Tensor<2>, &PreparedNet)| g.forward((*s).clone(), b, &pairs);
-                let c: Vec<Tensor<2>> = if parallel {
+                let work: Vec<_> = slots.iter().zip(&prepared.graph).enumerate().collect();
+                let slot_net = |(j, (s, g)): &(usize, (&Tensor<2>, &PreparedNet))| {
+                    let c = g.forward((*s).clone(), b, &pairs);
+                    let graph0 = (*j == 0 && step == 0 && trace.is_some()).then(|| c.clone());
+                    (prepared.predictor.part(*j, c), graph0)
+                };
+                let (parts, graph0): (Vec<Tensor<2>>, Vec<Option<Tensor<2>>>) = if parallel {
                     super::par_map(&work, slot_net)
                 } else {
                     work.iter().map(slot_net).collect()
-                };
-                if step == 0 {
-                    if let Some(t) = trace.as_deref_mut() {
-                        t.graph0 = Some(c[0].clone().reshape([b * o, d, p, p]));
-                    }
                 }
-                // Channel concatenation of the slots is concatenation of the flattened states.
-                let s = chain(&prepared.predictor, Tensor::cat(c, 1));
+                .into_iter()
+                .unzip();
+                if let (Some(t), Some(c)) =
+                    (trace.as_deref_mut(), graph0.into_iter().flatten().next())
+                {
+                    t.graph0 = Some(c.reshape([b * o, d, p, p]));
+                }
+                let s = prepared.predictor.state(parts);
                 if step == 0 {
                     if let Some(t) = trace.as_deref_mut() {
                         t.tensors
@@ -565,10 +634,11 @@ impl Rpin {
 }
 
 /// The rollout with the history slots' networks spread over `lanes` pool threads that stay in
-/// it from the first step to the last, meeting at a barrier twice a step (slot outputs ready;
-/// next state ready). Forking every step instead runs a step on one thread whenever the
-/// other's wake-up comes later than the first runs out of work; in the browser the lanes were
-/// faster in every interleaved comparison.
+/// it from the first step to the last, meeting at a barrier once a step (every slot's
+/// predictor part ready). Every lane then forms the next state itself from the parts, the same
+/// ops in the same order, so no lane waits for another to do it. Forking every step instead
+/// runs a step on one thread whenever the other's wake-up comes later than the first runs out
+/// of work; in the browser the lanes were faster in every interleaved comparison.
 fn rollout_in_lanes(
     prepared: &Prepared,
     slots: Vec<Tensor<2>>,
@@ -578,31 +648,37 @@ fn rollout_in_lanes(
     lanes: usize,
 ) -> Vec<Tensor<2>> {
     let n = slots.len();
-    let history = Mutex::new(slots);
-    let outputs: Mutex<Vec<Option<Tensor<2>>>> = Mutex::new(vec![None; n]);
-    let barrier = std::sync::Barrier::new(lanes);
+    // Two steps' parts: a lane may write the next step's while another still reads this one's
+    // (it cannot get two steps ahead, as the barrier of the step between waits for the other).
+    let parts: Mutex<[Vec<Option<Tensor<2>>>; 2]> = Mutex::new([vec![None; n], vec![None; n]]);
+    let states = Mutex::new(Vec::new());
+    let claimed: Vec<AtomicUsize> = (0..steps).map(|_| AtomicUsize::new(0)).collect();
+    let barrier = super::StepBarrier::new(lanes);
     fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
         m.lock().unwrap_or_else(PoisonError::into_inner)
     }
     super::on_every_thread(|lane| {
+        let mut history = slots.clone();
         for step in 0..steps {
-            for j in (lane..n).step_by(lanes) {
-                let s = lock(&history)[step + j].clone();
-                let c = prepared.graph[j].forward(s, b, pairs);
-                lock(&outputs)[j] = Some(c);
+            let buf = step % 2;
+            // Slots go to whichever lane asks next: a lane the machine holds up takes fewer.
+            while let Some(j) =
+                Some(claimed[step].fetch_add(1, Ordering::Relaxed)).filter(|&j| j < n)
+            {
+                let c = prepared.graph[j].forward(history[step + j].clone(), b, pairs);
+                let part = prepared.predictor.part(j, c);
+                lock(&parts)[buf][j] = Some(part);
             }
             barrier.wait();
-            if lane == 0 {
-                let c: Vec<Tensor<2>> = lock(&outputs)
-                    .iter_mut()
-                    .map(|c| c.take().expect("every slot's lane has run"))
-                    .collect();
-                let s = chain(&prepared.predictor, Tensor::cat(c, 1));
-                lock(&history).push(s);
-            }
-            barrier.wait();
+            let step_parts: Vec<Tensor<2>> = lock(&parts)[buf]
+                .iter()
+                .map(|c| c.clone().expect("every slot's lane has run"))
+                .collect();
+            history.push(prepared.predictor.state(step_parts));
+        }
+        if lane == 0 {
+            *lock(&states) = history.split_off(n);
         }
     });
-    let mut history = history.into_inner().unwrap_or_else(PoisonError::into_inner);
-    history.split_off(n)
+    states.into_inner().unwrap_or_else(PoisonError::into_inner)
 }
