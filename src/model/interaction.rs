@@ -13,7 +13,7 @@ use super::kinks::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::config::Interaction;
-use super::layers::{chain, join, Conv, FlatLayer, Init, Kernel, Lin, Visitor};
+use super::layers::{chain, join, Conv, FlatLayer, Form, Init, Kernel, Lin, Visitor};
 
 /// One `Conv2d + ReLU` (conv mode) or `Linear + ReLU` on the flattened state (vector mode).
 pub enum Unit {
@@ -39,13 +39,13 @@ impl Unit {
         }
     }
 
-    /// The unit as a layer on flattened `p x p` states (see `Conv::flat` for `unroll`).
-    pub fn flat(&self, p: usize, unroll: bool) -> FlatLayer {
+    /// The unit as a layer on flattened `p x p` states in `form` (vector units: rows only).
+    pub fn flat(&self, p: usize, form: Form) -> FlatLayer {
         match self {
-            Unit::Conv(c) => c.flat(p, unroll),
+            Unit::Conv(c) => c.flat(p, form),
             Unit::Lin(l) => FlatLayer {
                 kernel: Kernel::Matrix(l.weight_t.clone()),
-                bias: l.bias.clone(),
+                bias: l.bias.clone().unsqueeze(),
             },
         }
     }
@@ -69,10 +69,10 @@ impl Unit {
         }
     }
 
-    /// The bias laid out like the flattened output.
-    fn flat_bias(&self, p: usize) -> Tensor<1> {
+    /// The bias laid out for `form`'s output (see `Conv::form_bias`).
+    fn form_bias(&self, p: usize, form: Form) -> Tensor<1> {
         match self {
-            Unit::Conv(c) => c.flat_bias(p),
+            Unit::Conv(c) => c.form_bias(p, form),
             Unit::Lin(l) => l.bias.clone(),
         }
     }
@@ -94,7 +94,7 @@ enum Part {
 /// Parts applied to the same input as one kernel whose outputs are the parts' outputs side by
 /// side (one gather and one wide matmul instead of one per part). All parts share one mode, as
 /// every unit of a network does.
-fn fuse(parts: Vec<Part>, p: usize, unroll: bool) -> Kernel {
+fn fuse(parts: Vec<Part>, p: usize, form: Form) -> Kernel {
     let (mut convs, mut lins, mut pad) = (Vec::new(), Vec::new(), 0);
     for part in parts {
         match part {
@@ -106,7 +106,7 @@ fn fuse(parts: Vec<Part>, p: usize, unroll: bool) -> Kernel {
         }
     }
     if lins.is_empty() {
-        Kernel::conv(&Tensor::cat(convs, 0), pad, p, unroll)
+        Kernel::conv(&Tensor::cat(convs, 0), pad, p, form)
     } else {
         Kernel::Matrix(Tensor::cat(lins, 1))
     }
@@ -143,8 +143,8 @@ impl Stack {
 }
 
 /// Units as layers on flattened `p x p` states (see `Unit::flat`).
-fn flat(units: &[Unit], p: usize, unroll: bool) -> Vec<FlatLayer> {
-    units.iter().map(|u| u.flat(p, unroll)).collect()
+fn flat(units: &[Unit], p: usize, form: Form) -> Vec<FlatLayer> {
+    units.iter().map(|u| u.flat(p, form)).collect()
 }
 
 pub struct InterNet {
@@ -193,8 +193,9 @@ impl InterNet {
         }
     }
 
-    /// The network's layers on flattened `P x P` states, for one forward pass.
-    pub fn prepare(&self, p: usize, unroll: bool) -> PreparedNet {
+    /// The network's layers on flattened `P x P` states in `form`, for one forward pass
+    /// (`Form::Columns` for conv interaction only).
+    pub fn prepare(&self, p: usize, form: Form) -> PreparedNet {
         let d = self.d;
         let (rel, selfd, agg) = (
             &self.rel_dynamics.0,
@@ -210,16 +211,17 @@ impl InterNet {
                     agg[0].inputs(d..2 * d, p),
                 ],
                 p,
-                unroll,
+                form,
             ),
-            pair_bias: rel[0].flat_bias(p),
-            rel_rest: flat(&rel[1..], p, unroll),
-            self_bias: selfd[0].flat_bias(p),
-            self_rest: flat(&selfd[1..], p, unroll),
-            affector: flat(&self.affector.0, p, unroll),
-            agg_a: fuse(vec![agg[0].inputs(0..d, p)], p, unroll),
-            agg_bias: agg[0].flat_bias(p),
-            agg_rest: flat(&agg[1..], p, unroll),
+            pair_bias: rel[0].form_bias(p, form),
+            rel_rest: flat(&rel[1..], p, form),
+            self_bias: selfd[0].form_bias(p, form),
+            self_rest: flat(&selfd[1..], p, form),
+            affector: flat(&self.affector.0, p, form),
+            agg_a: fuse(vec![agg[0].inputs(0..d, p)], p, form),
+            agg_bias: agg[0].form_bias(p, form),
+            agg_rest: flat(&agg[1..], p, form),
+            columns: form == Form::Columns,
         }
     }
 
@@ -248,11 +250,17 @@ pub struct PreparedNet {
     agg_a: Kernel,
     agg_bias: Tensor<1>,
     agg_rest: Vec<FlatLayer>,
+    /// States as columns (`Form::Columns`), biases per channel.
+    columns: bool,
 }
 
 impl PreparedNet {
-    /// `x: [B*O, F]` flattened states -> `[B*O, F]`.
+    /// `x: [B*O, F]` flattened states -> `[B*O, F]` (as columns `[D, B*O*P*P]` where prepared
+    /// so).
     pub fn forward(&self, x: Tensor<2>, batch: usize, pairs: &Pairs) -> Tensor<2> {
+        if self.columns {
+            return self.forward_columns(x, batch, pairs);
+        }
         let [bo, f] = x.dims();
         let o = bo / batch;
         let z = self.xside.apply(x);
@@ -273,13 +281,37 @@ impl PreparedNet {
         let g = relu(self.agg_a.apply(a) + part(3) + self.agg_bias.clone().unsqueeze::<2>());
         chain(&self.agg_rest, g)
     }
+
+    /// `forward` on states as columns: the same ops, broadcast over `[D, B, O, O, P*P]`.
+    fn forward_columns(&self, x: Tensor<2>, batch: usize, pairs: &Pairs) -> Tensor<2> {
+        let [d, cols] = x.dims();
+        let [_, o, _, _] = pairs.valid.dims();
+        let pp = cols / (batch * o);
+        let z = self.xside.apply(x);
+        let part = |i: usize| z.clone().slice([i * d..(i + 1) * d, 0..cols]);
+        let channel = |b: &Tensor<1>| b.clone().reshape([d, 1]);
+        let u = part(0).reshape([d, batch, o, 1, pp]);
+        let v = part(1).reshape([d, batch, 1, o, pp]);
+        let valid = pairs.valid.clone().reshape([1, batch, o, o, 1]);
+        let mut r = relu((u + v) * valid + self.pair_bias.clone().reshape([d, 1, 1, 1, 1]));
+        if !self.rel_rest.is_empty() {
+            r = chain(&self.rel_rest, r.reshape([d, batch * o * o * pp]))
+                .reshape([d, batch, o, o, pp]);
+        }
+        let offdiag = pairs.offdiag.clone().reshape([1, 1, o, o, 1]);
+        let r = (r * offdiag).sum_dim(3).reshape([d, cols]);
+        let s = chain(&self.self_rest, relu(part(2) + channel(&self.self_bias)));
+        let a = chain(&self.affector, s + r);
+        let g = relu(self.agg_a.apply(a) + part(3) + channel(&self.agg_bias));
+        chain(&self.agg_rest, g)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::model::config::RpinConfig;
-    use crate::model::layers::tensor;
+    use crate::model::layers::{from_columns, tensor, to_columns};
     use burn::tensor::TensorData;
 
     impl Unit {
@@ -368,14 +400,20 @@ mod tests {
                 offdiag: Tensor::from_data(TensorData::new(off, [1, o, o, 1]), &device),
             };
             let want = reference(&net, x.clone(), b, &valid).reshape([b * o, d * p * p]);
-            for unroll in [false, true] {
-                let got = net.prepare(p, unroll).forward(
-                    x.clone().reshape([b * o, d * p * p]),
-                    b,
-                    &pairs,
-                );
+            let forms = match mode {
+                Interaction::Conv => vec![Form::Patches, Form::Unrolled, Form::Columns],
+                Interaction::Vector => vec![Form::Patches, Form::Unrolled],
+            };
+            for form in forms {
+                let rows = x.clone().reshape([b * o, d * p * p]);
+                let net = net.prepare(p, form);
+                let got = if form == Form::Columns {
+                    from_columns(net.forward(to_columns(rows, d), b, &pairs), b * o)
+                } else {
+                    net.forward(rows, b, &pairs)
+                };
                 let diff = (got - want.clone()).abs().max().into_scalar::<f32>();
-                assert!(diff < 1e-5, "{mode:?} unroll {unroll}: {diff}");
+                assert!(diff < 1e-5, "{mode:?} {form:?}: {diff}");
             }
         }
     }

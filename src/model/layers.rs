@@ -201,16 +201,22 @@ impl Conv {
             .reshape([n, cout, oh, ow])
     }
 
-    /// This conv on `p x p` maps (stride 1, size-preserving padding) as a layer on
-    /// `(c, y, x)`-flattened features; `unroll` asks for the matrix form where it costs no
-    /// extra arithmetic (worth it on many rows: measured 1.6x faster SimB training at batch 32,
-    /// but slower than a conv at batch 1).
-    pub fn flat(&self, p: usize, unroll: bool) -> FlatLayer {
+    /// This conv on `p x p` maps (stride 1, size-preserving padding) as a layer on flattened
+    /// states in `form`.
+    pub fn flat(&self, p: usize, form: Form) -> FlatLayer {
         let [_, _, k, _] = self.weight.dims();
         debug_assert!(self.stride == 1 && k == 2 * self.padding + 1);
         FlatLayer {
-            kernel: Kernel::conv(&self.weight, self.padding, p, unroll),
-            bias: self.flat_bias(p),
+            kernel: Kernel::conv(&self.weight, self.padding, p, form),
+            bias: form.bias(self.form_bias(p, form)),
+        }
+    }
+
+    /// The bias laid out for `form`'s outputs: per channel for states as columns.
+    pub fn form_bias(&self, p: usize, form: Form) -> Tensor<1> {
+        match form {
+            Form::Columns => self.bias.clone(),
+            Form::Unrolled | Form::Patches => self.flat_bias(p),
         }
     }
 
@@ -272,7 +278,33 @@ fn kernel_matrix(weight: &Tensor<4>) -> Tensor<2> {
         .reshape([cin * k * k, cout])
 }
 
-/// The linear part of a layer on flattened `(c, y, x)` states `[n, C*P*P]`.
+/// How layers on `p x p` states hold them and run convs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Form {
+    /// States as rows `[n, C*p*p]`, `(c, y, x)`-flattened; a conv as one matrix where that costs
+    /// no extra arithmetic (`p*p <= k*k`), else as `Patches`. Worth it on many rows: measured
+    /// 1.6x faster SimB training at batch 32, but slower than a conv at batch 1.
+    Unrolled,
+    /// States as rows; convs as im2col (`Kernel::Patches`).
+    Patches,
+    /// States as columns `[C, n*p*p]` (channel-major, then state, then `(y, x)`), convs only:
+    /// im2col whose patches and products are already in that layout, so no transposes, and a
+    /// 1x1 conv is a plain matmul. For inference on a few states, where the transposes of
+    /// `Patches` were a good part of each layer.
+    Columns,
+}
+
+impl Form {
+    /// A bias laid out for this form's outputs (see `Conv::form_bias`), shaped to broadcast.
+    pub fn bias(self, b: Tensor<1>) -> Tensor<2> {
+        match self {
+            Form::Columns => b.unsqueeze_dim(1),
+            Form::Unrolled | Form::Patches => b.unsqueeze(),
+        }
+    }
+}
+
+/// The linear part of a layer on flattened states (see `Form`).
 #[derive(Clone)]
 pub enum Kernel {
     /// One matmul: a linear layer, or an unrolled conv (see `Conv::flat`).
@@ -291,18 +323,33 @@ pub enum Kernel {
         w: Tensor<2>,
         p: usize,
     },
+    /// A conv on states as columns (`Form::Columns`): `w` as in `Patches`.
+    Columns {
+        w: Tensor<2>,
+        k: usize,
+        pad: usize,
+        p: usize,
+    },
 }
 
 /// Most states (rows) for which `Kernel::Patches` gathers single floats rather than rows.
 const FEW_STATES: usize = 8;
 
 impl Kernel {
-    /// A stride-1, size-preserving conv kernel `[Cout, Cin, k, k]` on `p x p` states; `unroll`
-    /// as in `Conv::flat`.
-    pub fn conv(weight: &Tensor<4>, pad: usize, p: usize, unroll: bool) -> Kernel {
+    /// A stride-1, size-preserving conv kernel `[Cout, Cin, k, k]` on `p x p` states in `form`.
+    pub fn conv(weight: &Tensor<4>, pad: usize, p: usize, form: Form) -> Kernel {
         let [cout, cin, k, _] = weight.dims();
-        if unroll && p * p <= k * k {
-            return Kernel::Matrix(unrolled(weight, pad, p));
+        match form {
+            Form::Unrolled if p * p <= k * k => return Kernel::Matrix(unrolled(weight, pad, p)),
+            Form::Columns => {
+                return Kernel::Columns {
+                    w: weight.clone().reshape([cout, cin * k * k]),
+                    k,
+                    pad,
+                    p,
+                }
+            }
+            Form::Unrolled | Form::Patches => {}
         }
         let pp = p * p;
         let zero = (cin * pp) as i64;
@@ -357,20 +404,71 @@ impl Kernel {
                     .reshape([cout * pp, n])
                     .transpose()
             }
+            Kernel::Columns { w, k, pad, p } => {
+                let [cin, cols] = x.dims();
+                if *k == 1 {
+                    return w.clone().matmul(x);
+                }
+                let (p, pad, pp) = (*p, *pad, p * p);
+                // Patch row (ci, ky, kx), column (state, oy, ox): the gather's output in
+                // (ci; ky, kx, state, oy, ox) order reshapes to it for free.
+                let mut index = Vec::with_capacity(k * k * cols);
+                for ky in 0..*k {
+                    for kx in 0..*k {
+                        for state in 0..cols / pp {
+                            for oy in 0..p {
+                                for ox in 0..p {
+                                    let y = (oy + ky).checked_sub(pad).filter(|&y| y < p);
+                                    let x = (ox + kx).checked_sub(pad).filter(|&x| x < p);
+                                    index.push(match (y, x) {
+                                        (Some(y), Some(x)) => (state * pp + y * p + x) as i64,
+                                        _ => cols as i64,
+                                    });
+                                }
+                            }
+                        }
+                    }
+                }
+                let len = index.len();
+                let device = x.device();
+                let index = Tensor::<1, Int>::from_data(TensorData::new(index, [len]), &device);
+                let zero = Tensor::zeros([cin, 1], &device);
+                let patches = Tensor::cat(vec![x, zero], 1)
+                    .select(1, index)
+                    .reshape([cin * k * k, cols]);
+                w.clone().matmul(patches)
+            }
         }
     }
 }
 
-/// `ReLU(kernel(x) + bias)` on flattened states; the bias is laid out like the output.
+/// `[n, C*p*p]` states as rows (`(c, y, x)`-flattened) to `[C, n*p*p]` columns (`Form::Columns`).
+pub fn to_columns(x: Tensor<2>, c: usize) -> Tensor<2> {
+    let [n, f] = x.dims();
+    x.reshape([n, c, f / c])
+        .swap_dims(0, 1)
+        .reshape([c, n * f / c])
+}
+
+/// The inverse of `to_columns` for `n` states.
+pub fn from_columns(x: Tensor<2>, n: usize) -> Tensor<2> {
+    let [c, cols] = x.dims();
+    x.reshape([c, n, cols / n])
+        .swap_dims(0, 1)
+        .reshape([n, c * cols / n])
+}
+
+/// `ReLU(kernel(x) + bias)` on flattened states; the bias is laid out to broadcast over the
+/// output (`Form::bias`).
 #[derive(Clone)]
 pub struct FlatLayer {
     pub kernel: Kernel,
-    pub bias: Tensor<1>,
+    pub bias: Tensor<2>,
 }
 
 impl FlatLayer {
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        relu(self.kernel.apply(x) + self.bias.clone().unsqueeze::<2>())
+        relu(self.kernel.apply(x) + self.bias.clone())
     }
 }
 
@@ -508,8 +606,8 @@ pub struct ConvRelu {
 
 impl ConvRelu {
     /// The stack as layers on flattened `p x p` states (see `Conv::flat`).
-    pub fn flat(&self, p: usize, unroll: bool) -> Vec<FlatLayer> {
-        self.layers.iter().map(|c| c.flat(p, unroll)).collect()
+    pub fn flat(&self, p: usize, form: Form) -> Vec<FlatLayer> {
+        self.layers.iter().map(|c| c.flat(p, form)).collect()
     }
 
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
@@ -537,15 +635,17 @@ mod tests {
             let conv = Conv::new(cin, cout, k, 1, pad, &mut init, &device);
             let x = tensor(init.uniform(n * cin * p * p, 1.0), [n, cin, p, p], &device);
             let want = conv.forward(x.clone()).reshape([n, cout * p * p]);
-            for unroll in [false, true] {
-                let flat = conv.flat(p, unroll);
-                let got = flat.kernel.apply(x.clone().reshape([n, cin * p * p]))
-                    + flat.bias.unsqueeze::<2>();
+            for form in [Form::Patches, Form::Unrolled, Form::Columns] {
+                let flat = conv.flat(p, form);
+                let rows = x.clone().reshape([n, cin * p * p]);
+                let got = if form == Form::Columns {
+                    let y = flat.kernel.apply(to_columns(rows, cin)) + flat.bias;
+                    from_columns(y, n)
+                } else {
+                    flat.kernel.apply(rows) + flat.bias
+                };
                 let diff = (got - want.clone()).abs().max().into_scalar::<f32>();
-                assert!(
-                    diff < 1e-5,
-                    "n{n} {cin}->{cout} k{k} p{p} unroll {unroll}: {diff}"
-                );
+                assert!(diff < 1e-5, "n{n} {cin}->{cout} k{k} p{p} {form:?}: {diff}");
             }
         }
     }

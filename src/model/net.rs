@@ -9,10 +9,13 @@ use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::backbone::Hourglass;
-use super::config::RpinConfig;
+use super::config::{Interaction, RpinConfig};
 use super::interaction::{InterNet, Pairs, PreparedNet};
 use super::kinks::relu;
-use super::layers::{chain, join, Conv, ConvRelu, FlatLayer, Init, Kernel, Lin, Visitor};
+use super::layers::{
+    chain, from_columns, join, to_columns, Conv, ConvRelu, FlatLayer, Form, Init, Kernel, Lin,
+    Visitor,
+};
 use super::roi_align::{roi_align, Roi};
 
 pub struct Rpin {
@@ -25,10 +28,11 @@ pub struct Rpin {
     mask_decoder: Option<(Lin, Lin)>,
     seq_feature: Option<(Lin, Lin)>,
     seq_score: Option<Lin>,
-    /// Inference only: roi2state and the interaction networks on flattened states, built on first use
+    /// Inference only: roi2state and the interaction networks on flattened states, one per form
+    /// (encoding alone and whole predictions may ask for different ones), built on first use
     /// and dropped whenever weights are visited. Training rebuilds them every forward pass so
     /// that gradients reach the kernels.
-    prepared: Mutex<Option<Prepared>>,
+    prepared: Mutex<Vec<Prepared>>,
 }
 
 /// Fewest state rows (batch x objects) for which unrolled convs beat the im2col convs
@@ -37,9 +41,14 @@ pub struct Rpin {
 /// rows 18.15 / 15.89, 16.37 / 15.09.
 const UNROLL_ROWS: usize = 256;
 
+/// Most state rows for which inference holds the rollout's states as columns (`Form::Columns`).
+/// SimB at batch 1 (3 rows) in the browser, two threads: best step 1.40-1.45 ms as rows.
+const COLUMN_ROWS: usize = 8;
+
 #[derive(Clone)]
 struct Prepared {
-    unroll: bool,
+    /// The form of `graph` and `predictor`; `roi2state` runs on rows.
+    form: Form,
     roi2state: Vec<FlatLayer>,
     graph: Vec<PreparedNet>,
     predictor: Predictor,
@@ -55,15 +64,15 @@ enum Predictor {
     Whole(Vec<FlatLayer>),
     Parts {
         parts: Vec<Kernel>,
-        bias: Tensor<1>,
+        bias: Box<Tensor<2>>,
         rest: Vec<FlatLayer>,
     },
 }
 
 impl Predictor {
-    fn new(layers: &[Conv], slots: usize, p: usize, unroll: bool, whole: bool) -> Self {
+    fn new(layers: &[Conv], slots: usize, p: usize, form: Form, whole: bool) -> Self {
         if whole {
-            return Predictor::Whole(layers.iter().map(|c| c.flat(p, unroll)).collect());
+            return Predictor::Whole(layers.iter().map(|c| c.flat(p, form)).collect());
         }
         let first = &layers[0];
         let [cout, cin, k, _] = first.weight.dims();
@@ -75,11 +84,11 @@ impl Predictor {
                         .weight
                         .clone()
                         .slice([0..cout, j * d..(j + 1) * d, 0..k, 0..k]);
-                    Kernel::conv(&w, first.padding, p, unroll)
+                    Kernel::conv(&w, first.padding, p, form)
                 })
                 .collect(),
-            bias: first.flat_bias(p),
-            rest: layers[1..].iter().map(|c| c.flat(p, unroll)).collect(),
+            bias: Box::new(form.bias(first.form_bias(p, form))),
+            rest: layers[1..].iter().map(|c| c.flat(p, form)).collect(),
         }
     }
 
@@ -97,7 +106,7 @@ impl Predictor {
             Predictor::Whole(layers) => chain(layers, Tensor::cat(parts, 1)),
             Predictor::Parts { bias, rest, .. } => {
                 let sum = parts.into_iter().reduce(|a, b| a + b).expect("a slot");
-                chain(rest, relu(sum + bias.clone().unsqueeze::<2>()))
+                chain(rest, relu(sum + (**bias).clone()))
             }
         }
     }
@@ -328,34 +337,43 @@ impl Rpin {
             mask_decoder,
             seq_feature,
             seq_score,
-            prepared: Mutex::new(None),
+            prepared: Mutex::new(Vec::new()),
         })
     }
 
     /// The layers on flattened states for a batch of `rows` states.
     fn prepared(&self, rows: usize) -> Prepared {
-        let unroll = rows >= UNROLL_ROWS;
+        let autodiff = self.device().is_autodiff();
+        let on_rows = if rows >= UNROLL_ROWS {
+            Form::Unrolled
+        } else {
+            Form::Patches
+        };
+        let form = if rows <= COLUMN_ROWS && !autodiff && self.cfg.interaction == Interaction::Conv
+        {
+            Form::Columns
+        } else {
+            on_rows
+        };
         let mut cache = self.prepared.lock().unwrap_or_else(PoisonError::into_inner);
-        if let Some(p) = cache.as_ref() {
-            if p.unroll == unroll {
-                return p.clone();
-            }
+        if let Some(p) = cache.iter().find(|p| p.form == form) {
+            return p.clone();
         }
         let p = self.cfg.roi_pool_size;
         let prepared = Prepared {
-            unroll,
-            roi2state: self.roi2state.flat(p, unroll),
-            graph: self.graph.iter().map(|g| g.prepare(p, unroll)).collect(),
+            form,
+            roi2state: self.roi2state.flat(p, on_rows),
+            graph: self.graph.iter().map(|g| g.prepare(p, form)).collect(),
             predictor: Predictor::new(
                 &self.predictor.layers,
                 self.cfg.input_size,
                 p,
-                unroll,
-                self.device().is_autodiff(),
+                form,
+                autodiff,
             ),
         };
-        if !self.device().is_autodiff() {
-            *cache = Some(prepared.clone());
+        if !autodiff {
+            cache.push(prepared.clone());
         }
         prepared
     }
@@ -374,7 +392,7 @@ impl Rpin {
         *self
             .prepared
             .get_mut()
-            .unwrap_or_else(PoisonError::into_inner) = None;
+            .unwrap_or_else(PoisonError::into_inner) = Vec::new();
         self.backbone.visit("backbone", v);
         self.roi2state.visit("roi2state", v);
         for (j, g) in self.graph.iter_mut().enumerate() {
@@ -547,6 +565,12 @@ impl Rpin {
         } else {
             vec![]
         };
+        let columns = prepared.form == Form::Columns;
+        // The rollout's states as rows (the decoders' layout), whatever the form.
+        let rows = |s: Tensor<2>| if columns { from_columns(s, b * o) } else { s };
+        if columns {
+            slots = slots.into_iter().map(|s| to_columns(s, d)).collect();
+        }
         let mut states = Vec::with_capacity(num_rollouts);
         if lanes > 1 {
             states = rollout_in_lanes(&prepared, slots, num_rollouts, b, &pairs, lanes);
@@ -568,13 +592,15 @@ impl Rpin {
                 if let (Some(t), Some(c)) =
                     (trace.as_deref_mut(), graph0.into_iter().flatten().next())
                 {
-                    t.graph0 = Some(c.reshape([b * o, d, p, p]));
+                    t.graph0 = Some(rows(c).reshape([b * o, d, p, p]));
                 }
                 let s = prepared.predictor.state(parts);
                 if step == 0 {
                     if let Some(t) = trace.as_deref_mut() {
-                        t.tensors
-                            .push(("step0_state".into(), s.clone().reshape([b * o, d, p, p])));
+                        t.tensors.push((
+                            "step0_state".into(),
+                            rows(s.clone()).reshape([b * o, d, p, p]),
+                        ));
                     }
                 }
                 states.push(s.clone());
@@ -582,6 +608,7 @@ impl Rpin {
                 slots.push(s);
             }
         }
+        let states: Vec<Tensor<2>> = states.into_iter().map(rows).collect();
         // The decoders read each step's state and feed nothing back, so they run once on all
         // steps: one matmul of T*B*O rows instead of T thin ones.
         let t = num_rollouts;
