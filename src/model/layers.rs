@@ -323,7 +323,8 @@ pub enum Kernel {
         w: Tensor<2>,
         p: usize,
     },
-    /// A conv on states as columns (`Form::Columns`): `w` as in `Patches`.
+    /// A conv on states as columns (`Form::Columns`): `w` is the kernel as `[Cout, k*k*Cin]`,
+    /// in `(ky, kx, ci)` order.
     Columns {
         w: Tensor<2>,
         k: usize,
@@ -343,7 +344,10 @@ impl Kernel {
             Form::Unrolled if p * p <= k * k => return Kernel::Matrix(unrolled(weight, pad, p)),
             Form::Columns => {
                 return Kernel::Columns {
-                    w: weight.clone().reshape([cout, cin * k * k]),
+                    w: weight
+                        .clone()
+                        .permute([0, 2, 3, 1])
+                        .reshape([cout, k * k * cin]),
                     k,
                     pad,
                     p,
@@ -410,14 +414,14 @@ impl Kernel {
                     return w.clone().matmul(x);
                 }
                 let (p, pad, pp) = (*p, *pad, p * p);
-                // Patch row (ci, ky, kx), column (state, oy, ox): the gather's output in
-                // (ci; ky, kx, state, oy, ox) order reshapes to it for free.
+                // The gather picks whole rows of the transposed states (bulk copies, not single
+                // floats): patch row (state, oy, ox), column (ky, kx, ci), the order of `w`.
                 let mut index = Vec::with_capacity(k * k * cols);
-                for ky in 0..*k {
-                    for kx in 0..*k {
-                        for state in 0..cols / pp {
-                            for oy in 0..p {
-                                for ox in 0..p {
+                for state in 0..cols / pp {
+                    for oy in 0..p {
+                        for ox in 0..p {
+                            for ky in 0..*k {
+                                for kx in 0..*k {
                                     let y = (oy + ky).checked_sub(pad).filter(|&y| y < p);
                                     let x = (ox + kx).checked_sub(pad).filter(|&x| x < p);
                                     index.push(match (y, x) {
@@ -432,11 +436,11 @@ impl Kernel {
                 let len = index.len();
                 let device = x.device();
                 let index = Tensor::<1, Int>::from_data(TensorData::new(index, [len]), &device);
-                let zero = Tensor::zeros([cin, 1], &device);
-                let patches = Tensor::cat(vec![x, zero], 1)
-                    .select(1, index)
-                    .reshape([cin * k * k, cols]);
-                w.clone().matmul(patches)
+                let zero = Tensor::zeros([1, cin], &device);
+                let patches = Tensor::cat(vec![x.transpose(), zero], 0)
+                    .select(0, index)
+                    .reshape([cols, k * k * cin]);
+                w.clone().matmul(patches.transpose())
             }
         }
     }
