@@ -87,7 +87,20 @@ impl Residual {
 }
 
 fn pool2(x: Tensor<4>) -> Tensor<4> {
-    max_pool2d(x, MaxPoolOptions::new([2, 2]).with_stride([2, 2]))
+    let [n, c, h, w] = x.dims();
+    if x.device().is_autodiff() || h % 2 == 1 || w % 2 == 1 {
+        return max_pool2d(x, MaxPoolOptions::new([2, 2]).with_stride([2, 2]));
+    }
+    // At inference, the max of row pairs and then of neighbours: the CPU backend's pool also
+    // finds every maximum's index, which took 7 % of the backbone in the browser. Training
+    // keeps the pool, whose gradient goes to the first maximum as PyTorch's does.
+    let rows = x.reshape([n * c * h / 2, 2, w]);
+    rows.clone()
+        .narrow(1, 0, 1)
+        .max_pair(rows.narrow(1, 1, 1))
+        .reshape([n * c * h / 2, w / 2, 2])
+        .max_dim(2)
+        .reshape([n, c, h / 2, w / 2])
 }
 
 /// PyTorch's default `F.interpolate(x, size)` (nearest, floor). An exact 2x upsample is a

@@ -100,6 +100,8 @@ pub struct Conv {
     pub bias: Tensor<1>,
     pub stride: usize,
     pub padding: usize,
+    /// `forward_patches`' gather index for the last input size (it depends on nothing else).
+    patch_index: Mutex<Option<([usize; 2], Tensor<1, Int>)>>,
 }
 
 impl Conv {
@@ -122,6 +124,7 @@ impl Conv {
             bias: leaf(tensor(init.uniform(cout, bound), [cout], device)),
             stride,
             padding,
+            patch_index: Mutex::new(None),
         }
     }
 
@@ -175,19 +178,30 @@ impl Conv {
         let (s, pad) = (self.stride, self.padding);
         let (hp, wp) = (h + 2 * pad, w + 2 * pad);
         let (oh, ow) = ((hp - k) / s + 1, (wp - k) / s + 1);
-        let mut index = Vec::with_capacity(oh * ow * cin * k * k);
-        for oy in 0..oh {
-            for ox in 0..ow {
-                for ci in 0..cin {
-                    for ky in 0..k {
-                        let row = ci * hp * wp + (oy * s + ky) * wp + ox * s;
-                        index.extend((row..row + k).map(|i| i as i64));
+        let mut cached = self
+            .patch_index
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        let index = match cached.as_ref() {
+            Some((size, index)) if *size == [h, w] => index.clone(),
+            _ => {
+                let mut index = Vec::with_capacity(oh * ow * cin * k * k);
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        for ci in 0..cin {
+                            for ky in 0..k {
+                                let row = ci * hp * wp + (oy * s + ky) * wp + ox * s;
+                                index.extend((row..row + k).map(|i| i as i64));
+                            }
+                        }
                     }
                 }
+                let index = indices(index, &x.device());
+                *cached = Some(([h, w], index.clone()));
+                index
             }
-        }
-        let len = index.len();
-        let index = Tensor::<1, Int>::from_data(TensorData::new(index, [len]), &x.device());
+        };
+        drop(cached);
         let ckk = cin * k * k;
         let y = x
             .pad((pad, pad, pad, pad), PadMode::Constant(0.0))
@@ -374,12 +388,8 @@ impl Kernel {
                 }
             }
         }
-        let len = index.len();
         Kernel::Patches {
-            index: Box::new(Tensor::from_data(
-                TensorData::new(index, [len]),
-                &weight.device(),
-            )),
+            index: Box::new(indices(index, &weight.device())),
             w: weight.clone().reshape([cout, cin * k * k]),
             p,
         }
@@ -433,9 +443,8 @@ impl Kernel {
                         }
                     }
                 }
-                let len = index.len();
                 let device = x.device();
-                let index = Tensor::<1, Int>::from_data(TensorData::new(index, [len]), &device);
+                let index = indices(index, &device);
                 let zero = Tensor::zeros([1, cin], &device);
                 let patches = Tensor::cat(vec![x.transpose(), zero], 0)
                     .select(0, index)
@@ -443,6 +452,18 @@ impl Kernel {
                 w.clone().matmul(patches.transpose())
             }
         }
+    }
+}
+
+/// Gather indices as the CPU backend reads them without a copy: it converts every other
+/// integer type to pointer-sized ones on every gather.
+pub fn indices(index: Vec<i64>, device: &Device) -> Tensor<1, Int> {
+    let len = index.len();
+    let data = TensorData::new(index, [len]);
+    if cfg!(target_pointer_width = "32") {
+        Tensor::from_data(data, (device, burn::tensor::DType::I32))
+    } else {
+        Tensor::from_data(data, device)
     }
 }
 

@@ -6,7 +6,7 @@
 //! boxes (a few hundred numbers per RoI) and are built on the host; every feature-sized operation
 //! is a tensor op, and gradients flow to the feature map as in torchvision.
 
-use burn::tensor::{Device, Int, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 
 /// One RoI: image index into the feature batch, then x1, y1, x2, y2 in input pixels.
 pub type Roi = [f32; 5];
@@ -93,7 +93,7 @@ pub fn roi_align(
     // Ax is stored transposed, `[R, W, P]`, ready for the right-hand product.
     let ax: Tensor<3> = Tensor::from_data(TensorData::new(ax, [r, pooled, w]), &device);
     let ax_t = ax.swap_dims(1, 2);
-    let idx: Tensor<1, Int> = Tensor::from_data(TensorData::new(idx, [r]), &device);
+    let idx = super::layers::indices(idx, &device);
     // Each RoI's image, `[R, C*H, W]`, gathered as rows of a 2-D view: burn-flex gathers and
     // scatter-adds (the backward) whole rows there, element by element for 4-D tensors (that
     // scatter was 5 % of a SimB encoder's step).
