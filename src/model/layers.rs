@@ -101,7 +101,7 @@ pub struct Conv {
     pub stride: usize,
     pub padding: usize,
     /// `forward_patches`' gather index for the last input size (it depends on nothing else).
-    patch_index: Mutex<Option<([usize; 2], Tensor<1, Int>)>>,
+    patch_index: Mutex<Option<Box<([usize; 2], Tensor<1, Int>)>>>,
 }
 
 impl Conv {
@@ -182,7 +182,7 @@ impl Conv {
             .patch_index
             .lock()
             .unwrap_or_else(PoisonError::into_inner);
-        let index = match cached.as_ref() {
+        let index = match cached.as_deref() {
             Some((size, index)) if *size == [h, w] => index.clone(),
             _ => {
                 let mut index = Vec::with_capacity(oh * ow * cin * k * k);
@@ -197,7 +197,7 @@ impl Conv {
                     }
                 }
                 let index = indices(index, &x.device());
-                *cached = Some(([h, w], index.clone()));
+                *cached = Some(Box::new(([h, w], index.clone())));
                 index
             }
         };
