@@ -95,13 +95,16 @@ impl Init {
     }
 }
 
+/// A gather index and the input size `[h, w]` it was built for.
+type PatchIndex = ([usize; 2], Tensor<1, Int>);
+
 pub struct Conv {
     pub weight: Tensor<4>,
     pub bias: Tensor<1>,
     pub stride: usize,
     pub padding: usize,
     /// `forward_patches`' gather index for the last input size (it depends on nothing else).
-    patch_index: Mutex<Option<Box<([usize; 2], Tensor<1, Int>)>>>,
+    patch_index: Mutex<Option<Box<PatchIndex>>>,
 }
 
 impl Conv {
