@@ -42,7 +42,9 @@ pub struct Rpin {
 const UNROLL_ROWS: usize = 256;
 
 /// Most state rows for which inference holds the rollout's states as columns (`Form::Columns`).
-/// SimB at batch 1 (3 rows) in the browser, two threads: best step 1.40-1.45 ms as rows.
+/// SimB at batch 1 (3 rows) in the browser on two threads, best rollout step of three runs in
+/// interleaved page loads: 1.40-1.44 ms as rows, 1.26-1.30 as columns; natively 0.62-0.66
+/// against 0.46-0.49 (with the row gather).
 const COLUMN_ROWS: usize = 8;
 
 #[derive(Clone)]
