@@ -62,7 +62,8 @@ struct Prepared {
 /// lane to do, without waiting for one thread to do it.
 #[derive(Clone)]
 enum Predictor {
-    /// One conv on the concatenated slot outputs (one wide matmul), for training.
+    /// One conv on the concatenated slot outputs (one wide matmul), for training, on rows: the
+    /// channel concatenation of the slots is the concatenation of their flattened states.
     Whole(Vec<FlatLayer>),
     Parts {
         parts: Vec<Kernel>,
