@@ -305,9 +305,10 @@ pub enum Form {
     /// States as rows; convs as im2col (`Kernel::Patches`).
     Patches,
     /// States as columns `[C, n*p*p]` (channel-major, then state, then `(y, x)`), convs only:
-    /// im2col whose patches and products are already in that layout, so no transposes, and a
-    /// 1x1 conv is a plain matmul. For inference on a few states, where the transposes of
-    /// `Patches` were a good part of each layer.
+    /// im2col gathers whole rows of the (small) transposed states, and the product with the
+    /// kernel comes out in this layout, so the large patches are never transposed; a 1x1 conv
+    /// is a plain matmul. For inference on a few states, where `Patches` gathered single floats
+    /// and transposed both the patches and the product.
     Columns,
 }
 
