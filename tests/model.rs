@@ -387,8 +387,8 @@ fn predicted_boxes(
         .unwrap()
 }
 
-/// Large batches run the SimB interaction networks as unrolled matrices, small ones as convs:
-/// both must give the same predictions.
+/// Large batches run the SimB interaction networks as unrolled matrices, small ones as convs on
+/// states held as columns: both must give the same predictions.
 #[test]
 fn unrolled_and_conv_interaction_paths_agree() {
     use rpin::data::simb::SimbSet;
@@ -399,7 +399,7 @@ fn unrolled_and_conv_interaction_paths_agree() {
     let windows: Vec<(usize, usize)> = (0..96).map(|v| (v, v % 50)).collect();
     let predict = |w: &[(usize, usize)]| predicted_boxes(&model, &set, w, 6, &d);
     let whole = predict(&windows); // 288 state rows: unrolled (from 256, `UNROLL_ROWS`)
-    let single: Vec<f32> = windows.iter().flat_map(|w| predict(&[*w])).collect(); // 3 rows: conv
+    let single: Vec<f32> = windows.iter().flat_map(|w| predict(&[*w])).collect(); // 3 rows: columns
     assert_eq!(whole.len(), single.len());
     let diff = whole
         .iter()

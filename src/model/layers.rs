@@ -1,7 +1,7 @@
 //! Leaf layers with the official PyTorch parameter layout, plus the parameter visitor that
 //! names every tensor exactly as the official `state_dict` does.
 
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 
 use super::kinks::relu;
 use burn::tensor::module::{batch_norm_train, conv2d};
@@ -95,16 +95,48 @@ impl Init {
     }
 }
 
-/// A gather index and the input size `[h, w]` it was built for.
-type PatchIndex = ([usize; 2], Tensor<1, Int>);
+/// A gather index kept for the last key it was built for (an input size, a number of states),
+/// so that calls with the same shapes do not build it again. Clones share it.
+#[derive(Clone)]
+pub struct IndexCache<K>(Arc<Mutex<Option<Keyed<K>>>>);
+
+/// A gather index and the key it was built for.
+type Keyed<K> = (K, Tensor<1, Int>);
+
+impl<K: PartialEq + Copy> IndexCache<K> {
+    fn new() -> Self {
+        IndexCache(Arc::new(Mutex::new(None)))
+    }
+
+    /// The index for `key`, from `build` (see `indices`) where the last one was for another key.
+    fn get(&self, key: K, device: &Device, build: impl FnOnce() -> Vec<i64>) -> Tensor<1, Int> {
+        let mut cached = self.0.lock().unwrap_or_else(PoisonError::into_inner);
+        match cached.as_ref() {
+            Some((k, index)) if *k == key => index.clone(),
+            _ => {
+                let index = indices(build(), device);
+                *cached = Some((key, index.clone()));
+                index
+            }
+        }
+    }
+}
+
+/// The pixel of a `p x p` map that output `(oy, ox)` reads through tap `(ky, kx)` of a stride-1
+/// conv padded by `pad` (`None` in the padding), as `y * p + x`.
+fn tap_source(oy: usize, ox: usize, ky: usize, kx: usize, pad: usize, p: usize) -> Option<usize> {
+    let y = (oy + ky).checked_sub(pad).filter(|&y| y < p)?;
+    let x = (ox + kx).checked_sub(pad).filter(|&x| x < p)?;
+    Some(y * p + x)
+}
 
 pub struct Conv {
     pub weight: Tensor<4>,
     pub bias: Tensor<1>,
     pub stride: usize,
     pub padding: usize,
-    /// `forward_patches`' gather index for the last input size (it depends on nothing else).
-    patch_index: Mutex<Option<Box<PatchIndex>>>,
+    /// `forward_patches`' gather index, by input size `[h, w]` (it depends on nothing else).
+    patch_index: IndexCache<[usize; 2]>,
 }
 
 impl Conv {
@@ -127,7 +159,7 @@ impl Conv {
             bias: leaf(tensor(init.uniform(cout, bound), [cout], device)),
             stride,
             padding,
-            patch_index: Mutex::new(None),
+            patch_index: IndexCache::new(),
         }
     }
 
@@ -181,30 +213,20 @@ impl Conv {
         let (s, pad) = (self.stride, self.padding);
         let (hp, wp) = (h + 2 * pad, w + 2 * pad);
         let (oh, ow) = ((hp - k) / s + 1, (wp - k) / s + 1);
-        let mut cached = self
-            .patch_index
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner);
-        let index = match cached.as_deref() {
-            Some((size, index)) if *size == [h, w] => index.clone(),
-            _ => {
-                let mut index = Vec::with_capacity(oh * ow * cin * k * k);
-                for oy in 0..oh {
-                    for ox in 0..ow {
-                        for ci in 0..cin {
-                            for ky in 0..k {
-                                let row = ci * hp * wp + (oy * s + ky) * wp + ox * s;
-                                index.extend((row..row + k).map(|i| i as i64));
-                            }
+        let index = self.patch_index.get([h, w], &x.device(), || {
+            let mut index = Vec::with_capacity(oh * ow * cin * k * k);
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    for ci in 0..cin {
+                        for ky in 0..k {
+                            let row = ci * hp * wp + (oy * s + ky) * wp + ox * s;
+                            index.extend((row..row + k).map(|i| i as i64));
                         }
                     }
                 }
-                let index = indices(index, &x.device());
-                *cached = Some(Box::new(([h, w], index.clone())));
-                index
             }
-        };
-        drop(cached);
+            index
+        });
         let ckk = cin * k * k;
         let y = x
             .pad((pad, pad, pad, pad), PadMode::Constant(0.0))
@@ -342,12 +364,13 @@ pub enum Kernel {
         p: usize,
     },
     /// A conv on states as columns (`Form::Columns`): `w` is the kernel as `[Cout, k*k*Cin]`,
-    /// in `(ky, kx, ci)` order.
+    /// in `(ky, kx, ci)` order; the gather index is kept by number of columns.
     Columns {
         w: Tensor<2>,
         k: usize,
         pad: usize,
         p: usize,
+        index: IndexCache<usize>,
     },
 }
 
@@ -369,6 +392,7 @@ impl Kernel {
                     k,
                     pad,
                     p,
+                    index: IndexCache::new(),
                 }
             }
             Form::Unrolled | Form::Patches => {}
@@ -381,11 +405,9 @@ impl Kernel {
                 for kx in 0..k {
                     for oy in 0..p {
                         for ox in 0..p {
-                            let y = (oy + ky).checked_sub(pad).filter(|&y| y < p);
-                            let x = (ox + kx).checked_sub(pad).filter(|&x| x < p);
-                            index.push(match (y, x) {
-                                (Some(y), Some(x)) => (ci * pp + y * p + x) as i64,
-                                _ => zero,
+                            index.push(match tap_source(oy, ox, ky, kx, pad, p) {
+                                Some(i) => (ci * pp + i) as i64,
+                                None => zero,
                             });
                         }
                     }
@@ -422,33 +444,40 @@ impl Kernel {
                     .reshape([cout * pp, n])
                     .transpose()
             }
-            Kernel::Columns { w, k, pad, p } => {
+            Kernel::Columns {
+                w,
+                k,
+                pad,
+                p,
+                index,
+            } => {
                 let [cin, cols] = x.dims();
-                if *k == 1 {
+                let (k, pad, p) = (*k, *pad, *p);
+                if k == 1 {
                     return w.clone().matmul(x);
                 }
-                let (p, pad, pp) = (*p, *pad, p * p);
+                let device = x.device();
                 // The gather picks whole rows of the transposed states (bulk copies, not single
                 // floats): patch row (state, oy, ox), column (ky, kx, ci), the order of `w`.
-                let mut index = Vec::with_capacity(k * k * cols);
-                for state in 0..cols / pp {
-                    for oy in 0..p {
-                        for ox in 0..p {
-                            for ky in 0..*k {
-                                for kx in 0..*k {
-                                    let y = (oy + ky).checked_sub(pad).filter(|&y| y < p);
-                                    let x = (ox + kx).checked_sub(pad).filter(|&x| x < p);
-                                    index.push(match (y, x) {
-                                        (Some(y), Some(x)) => (state * pp + y * p + x) as i64,
-                                        _ => cols as i64,
-                                    });
+                let index = index.get(cols, &device, || {
+                    let pp = p * p;
+                    let mut index = Vec::with_capacity(k * k * cols);
+                    for state in 0..cols / pp {
+                        for oy in 0..p {
+                            for ox in 0..p {
+                                for ky in 0..k {
+                                    for kx in 0..k {
+                                        index.push(match tap_source(oy, ox, ky, kx, pad, p) {
+                                            Some(i) => (state * pp + i) as i64,
+                                            None => cols as i64,
+                                        });
+                                    }
                                 }
                             }
                         }
                     }
-                }
-                let device = x.device();
-                let index = indices(index, &device);
+                    index
+                });
                 let zero = Tensor::zeros([1, cin], &device);
                 let patches = Tensor::cat(vec![x.transpose(), zero], 0)
                     .select(0, index)
