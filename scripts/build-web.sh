@@ -14,10 +14,6 @@
 #                toolchain with rust-src (std rebuilt with atomics); where that is missing the
 #                package is skipped with a note and the page stays on one thread.
 #                RPIN_WEB_THREADS=0 skips it, RPIN_WEB_THREADS=1 fails without it.
-#   pkg/threads-fma/ the same with relaxed SIMD's fused multiply-add in the matrix kernels
-#                (vendor/gemm-f32), which the page runs instead of pkg/threads/ where the browser
-#                validates relaxed SIMD. Built with pkg/threads/, in its target folder.
-#                RPIN_WEB_FMA=0 skips it.
 # and pkg/build.json, which tells the page what was built and which weights exist.
 # Honours CARGO_TARGET_DIR and CARGO_BUILD_JOBS.
 set -euo pipefail
@@ -83,9 +79,8 @@ else
 fi
 
 threads=null
-threads_fma=null
 want_threads="${RPIN_WEB_THREADS:-auto}"
-rm -rf pkg/threads pkg/threads-fma
+rm -rf pkg/threads
 if [ "$want_threads" != 0 ]; then
   if rustup run nightly rustc --version >/dev/null 2>&1 &&
     [ -d "$(rustup run nightly rustc --print sysroot)/lib/rustlib/src/rust/library" ]; then
@@ -97,22 +92,15 @@ if [ "$want_threads" != 0 ]; then
       link="$link -C link-arg=$a"
     done
     cargo_extra=(-Z build-std=panic_abort,std)
-    threaded() { # out-dir features
-      build "$1" "$2" RUSTUP_TOOLCHAIN=nightly \
-        RUSTFLAGS="$RUSTFLAGS -C target-feature=+atomics,+bulk-memory,+mutable-globals$link" \
-        CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}-threads" \
-        CARGO_PROFILE_RELEASE_LTO="${RPIN_WEB_LTO:-fat}" CARGO_PROFILE_RELEASE_CODEGEN_UNITS="${RPIN_WEB_CGU:-1}" || return
-      # The thread workers import the package by its directory, which only bundlers resolve.
-      sed -i "s|import('../../..')|import('../../../rpin.js')|" "$1"/snippets/wasm-bindgen-rayon-*/src/workerHelpers.js
-      grep -q "import('../../../rpin.js')" "$1"/snippets/wasm-bindgen-rayon-*/src/workerHelpers.js
-    }
     # Nightly moves: where it fails to build the package, the page still works on one thread.
-    if threaded pkg/threads web-threads; then
+    if build pkg/threads web-threads RUSTUP_TOOLCHAIN=nightly \
+      RUSTFLAGS="$RUSTFLAGS -C target-feature=+atomics,+bulk-memory,+mutable-globals$link" \
+      CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-target}-threads" \
+      CARGO_PROFILE_RELEASE_LTO="${RPIN_WEB_LTO:-fat}" CARGO_PROFILE_RELEASE_CODEGEN_UNITS="${RPIN_WEB_CGU:-1}"; then
+      # The thread workers import the package by its directory, which only bundlers resolve.
+      sed -i "s|import('../../..')|import('../../../rpin.js')|" pkg/threads/snippets/wasm-bindgen-rayon-*/src/workerHelpers.js
+      grep -q "import('../../../rpin.js')" pkg/threads/snippets/wasm-bindgen-rayon-*/src/workerHelpers.js
       threads='"pkg/threads"'
-      if [ "${RPIN_WEB_FMA:-1}" = 1 ]; then
-        threaded pkg/threads-fma web-threads-fma
-        threads_fma='"pkg/threads-fma"'
-      fi
     elif [ "$want_threads" = 1 ]; then
       exit 1
     else
@@ -131,7 +119,7 @@ fi
 # Drop the wasm name sections (function names for stack traces: 0.3 MB on the CPU package, 6 MB
 # on the WebGPU one). RPIN_WEB_NAMES=1 keeps them.
 if [ "${RPIN_WEB_NAMES:-0}" != 1 ]; then
-  for f in pkg/rpin_bg.wasm pkg/webgpu/rpin_bg.wasm pkg/threads/rpin_bg.wasm pkg/threads-fma/rpin_bg.wasm; do
+  for f in pkg/rpin_bg.wasm pkg/webgpu/rpin_bg.wasm pkg/threads/rpin_bg.wasm; do
     [ -f "$f" ] || continue
     node --input-type=module - "$f" <<'JS'
 import { readFileSync, writeFileSync } from "node:fs";
@@ -174,12 +162,11 @@ cat > pkg/build.json <<JSON
   "version": "$(awk -F'"' '/^version/ {print $2; exit}' Cargo.toml)",
   "webgpu": $webgpu,
   "threads": $threads,
-  "threads_fma": $threads_fma,
-  "wasm_bytes": {"cpu": $(size pkg/rpin_bg.wasm), "webgpu": $(size pkg/webgpu/rpin_bg.wasm), "threads": $(size pkg/threads/rpin_bg.wasm), "threads_fma": $(size pkg/threads-fma/rpin_bg.wasm)},
+  "wasm_bytes": {"cpu": $(size pkg/rpin_bg.wasm), "webgpu": $(size pkg/webgpu/rpin_bg.wasm), "threads": $(size pkg/threads/rpin_bg.wasm)},
   "weights": {
     "simb": $simb_weights,
     "phyre": $(first weights/phyre.safetensors weights/phyre-small.safetensors weights/phyre-plan.safetensors)
   }
 }
 JSON
-echo "pkg/: $(size pkg/rpin_bg.wasm) bytes of wasm; pkg/webgpu/: $(size pkg/webgpu/rpin_bg.wasm); pkg/threads/: $(size pkg/threads/rpin_bg.wasm); pkg/threads-fma/: $(size pkg/threads-fma/rpin_bg.wasm)"
+echo "pkg/: $(size pkg/rpin_bg.wasm) bytes of wasm; pkg/webgpu/: $(size pkg/webgpu/rpin_bg.wasm); pkg/threads/: $(size pkg/threads/rpin_bg.wasm)"

@@ -821,7 +821,7 @@ function showBackend() {
   let text = b === "webgpu" ? "WebGPU" : "CPU (wasm";
   if (b === "cpu") {
     const threads = S.info && S.info.threads > 1 ? `, ${S.info.threads} threads` : "";
-    text += `${S.info && S.info.simd ? ` SIMD128${S.info.fma ? " + FMA" : ""}` : ""}${threads})`;
+    text += `${S.info && S.info.simd ? " SIMD128" : ""}${threads})`;
   }
   const a = backendInfo.webgpu && backendInfo.webgpu.adapter;
   if (b === "webgpu" && a) text += ` on ${a.description || a.vendor || "an adapter"}${a.fallback ? " (software)" : ""}`;
@@ -961,19 +961,14 @@ async function main() {
   const t0 = performance.now();
   setProgress({ frac: 0, text: "Starting the compute worker…" });
   buildInfo = await manifest();
-  const info = await engine.call("init", {
-    weightsUrl: weightsUrl(),
-    presetName: "simb",
-    threads: buildInfo && buildInfo.threads,
-    threadsFma: buildInfo && buildInfo.threads_fma,
-  });
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: buildInfo && buildInfo.threads });
   buildInfo = buildInfo || { webgpu: info.hasWebgpu ? "pkg" : null };
   S.info = info;
   state.timings.initMs = performance.now() - t0;
   state.backend = "cpu";
   setProgress(null);
   $("stat-model").textContent = `${info.config.name}, k=${info.historyFrames}, ${(info.weightsBytes / 1e6).toFixed(1)} MB weights`;
-  $("footer-info").textContent = `rpin ${info.version} · wasm ${(info.wasmBytes / 1e6).toFixed(2)} MB · SIMD128 ${info.simd ? (info.fma ? "on, fused multiply-add" : "on") : "off"} · ${info.threads > 1 ? `${info.threads} threads` : "one thread"}`;
+  $("footer-info").textContent = `rpin ${info.version} · wasm ${(info.wasmBytes / 1e6).toFixed(2)} MB · SIMD128 ${info.simd ? "on" : "off"} · ${info.threads > 1 ? `${info.threads} threads` : "one thread"}`;
   const phyreTab = $("tab-phyre");
   phyreTab.disabled = !info.hasPhyre;
   phyreTab.title = info.hasPhyre ? "" : "The PHYRE sandbox is not part of this build yet";

@@ -1,8 +1,7 @@
 // Benchmark: 50 SimB (and 20 PHYRE, when available) predictions per backend; medians in
 // window.rpinBench = {simb_ms, phyre_ms, backend, backends: {cpu: {...}, webgpu: {...}}, ...}.
 // ?n=N sets the SimB runs, ?gpu_n=N the WebGPU runs of both models, ?backend=cpu skips WebGPU,
-// ?threads=0 runs the CPU on one thread where the threaded package would be used, ?fma=0 the
-// threaded package without fused multiply-add where the browser could run it, ?warm=N sets
+// ?threads=0 runs the CPU on one thread where the threaded package would be used, ?warm=N sets
 // the CPU's untimed warm-up predictions (20).
 import { Engine, manifest, webgpuAvailable } from "./client.js";
 
@@ -29,14 +28,8 @@ async function main() {
   });
   const built0 = await manifest();
   const weightsUrl = () => params.get("weights") || (built0 && built0.weights && built0.weights.simb) || "./weights/simb.safetensors";
-  const threaded = params.get("threads") !== "0" && built0;
-  const info = await engine.call("init", {
-    weightsUrl: weightsUrl(),
-    presetName: "simb",
-    threads: threaded && built0.threads,
-    threadsFma: threaded && params.get("fma") !== "0" && built0.threads_fma,
-  });
-  Object.assign(out, { version: info.version, simd: info.simd, fma: info.fma, threads: info.threads, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
+  const info = await engine.call("init", { weightsUrl: weightsUrl(), presetName: "simb", threads: params.get("threads") !== "0" && built0 && built0.threads });
+  Object.assign(out, { version: info.version, simd: info.simd, threads: info.threads, wasm_bytes: info.wasmBytes, weights_bytes: info.weightsBytes, model: info.config.name });
   const n = Number(params.get("n")) || 50;
   // As with ?n=, a value that is not a count falls back to the default (0 is a count here).
   const warmParam = Number(params.get("warm"));

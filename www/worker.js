@@ -75,25 +75,18 @@ async function fetchWasm(url) {
 // Which wasm package this worker runs: "pkg" (CPU) or, say, "pkg/webgpu".
 const PKG = (new URL(self.location.href).searchParams.get("pkg") || "pkg").replace(/[^a-z0-9/_-]/gi, "");
 
-// A module of one relaxed SIMD instruction (i8x16.relaxed_swizzle): it validates only where the
-// browser has relaxed SIMD, which the fused multiply-add package needs.
-const RELAXED_SIMD_PROBE = new Uint8Array([
-  0, 97, 115, 109, 1, 0, 0, 0, 1, 5, 1, 96, 0, 1, 123, 3, 2, 1, 0, 10, 15, 1, 13, 0, 65, 1, 253, 15, 65, 2, 253, 15, 253, 128, 2, 11,
-]);
-
-/** The package directory to run: the build's threaded CPU package (`threadsFma` where the browser
- * validates relaxed SIMD, else `threads`, both from the page's manifest) where the page is
- * cross-origin isolated (shared memory needs it) and there are two cores or more, else PKG. */
-function packageDir(threads, threadsFma) {
+/** The package directory to run: `threads` (the build's threaded CPU package, from the page's
+ * manifest) where the page is cross-origin isolated (shared memory needs it) and there are two
+ * cores or more, else PKG. */
+function packageDir(threads) {
   const cores = self.navigator.hardwareConcurrency || 1;
   if (PKG !== "pkg" || !threads || !self.crossOriginIsolated || cores < 2) return PKG;
-  return threadsFma && WebAssembly.validate(RELAXED_SIMD_PROBE) ? threadsFma : threads;
+  return threads;
 }
 
-async function init({ weightsUrl, presetName, threads: threadsPkg, threadsFma }) {
+async function init({ weightsUrl, presetName, threads: threadsPkg }) {
   preset = presetName || "simb";
-  const chosen = packageDir(threadsPkg, threadsFma);
-  const dir = chosen.replace(/[^a-z0-9/_-]/gi, "");
+  const dir = packageDir(threadsPkg).replace(/[^a-z0-9/_-]/gi, "");
   const pkgUrl = new URL(`./${dir}/rpin.js`, self.location.href).href;
   const wasmHref = new URL(`./${dir}/rpin_bg.wasm`, self.location.href).href;
   const weightsHref = new URL(weightsUrl || "./weights/simb.safetensors", self.location.href).href;
@@ -122,7 +115,7 @@ async function init({ weightsUrl, presetName, threads: threadsPkg, threadsFma })
     } catch (e) {
       // The one-thread package works wherever the page does.
       console.warn(`the threaded wasm package could not start its ${threads} threads (${e.message ?? e}); running on one thread`);
-      return init({ weightsUrl, presetName, threads: null, threadsFma: null });
+      return init({ weightsUrl, presetName, threads: null });
     }
   }
   wasm = mod;
@@ -151,8 +144,6 @@ async function init({ weightsUrl, presetName, threads: threadsPkg, threadsFma })
     hasWebgpu: wasm.hasWebgpu(),
     wasmBytes: wasmSize,
     threads,
-    // Fused multiply-add in the matrix kernels (the relaxed SIMD package).
-    fma: Boolean(threadsFma) && chosen === threadsFma,
     weightsBytes: wBytes.length,
     loadMs: performance.now() - t0,
     config: model.config,

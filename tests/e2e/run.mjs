@@ -577,25 +577,6 @@ async function threadChecks(context, bench) {
     `threads: ${bench.threads} threads ${bench.simb_ms.toFixed(1)} ms, one thread ${one.simb_ms ? one.simb_ms.toFixed(1) : "-"} ms (n=3); predictions differ by ${diff} px`);
   check(errors.length === 0, "bench on one thread: no console errors");
   await p.close();
-  if (!built.threads_fma) {
-    log("threads: this build has no fused multiply-add package; its checks skipped");
-    return;
-  }
-  // Chromium has relaxed SIMD, so the bench ran on the fused multiply-add package; the plain
-  // threaded package (?fma=0, what browsers without relaxed SIMD get) predicts the same to within
-  // rounding.
-  check(bench.fma === true, `threads: the bench ran on the fused multiply-add package (fma ${bench.fma})`);
-  const q = await context.newPage();
-  const qErrors = watchConsole(q, "bench without fma");
-  await q.goto(`${server.url}bench.html?n=3&backend=cpu&fma=0`);
-  await q.waitForFunction(() => window.rpinBench && (window.rpinBench.done || window.rpinBench.error), null, { timeout: 120000 });
-  const plain = await q.evaluate(() => window.rpinBench);
-  const c = plain.cpu_first_simb || [];
-  const diffPlain = a.length && a.length === c.length ? Math.max(...a.map((v, i) => Math.abs(v - c[i]))) : Infinity;
-  check(!plain.error && plain.fma === false && plain.threads === want && diffPlain < 1e-3,
-    `threads: without fused multiply-add ${plain.threads} threads ${plain.simb_ms ? plain.simb_ms.toFixed(1) : "-"} ms (n=3); predictions differ by ${diffPlain} px`);
-  check(qErrors.length === 0, "bench without fused multiply-add: no console errors");
-  await q.close();
 }
 
 const server = await startServer().catch((e) => {
