@@ -8,13 +8,15 @@ touched for 180 consecutive steps (two balls: centres closer than r1 + r2 + 0.1 
 touching Box2D contact). It reproduces PHYRE's own labels action for action.
 
     python scripts/box2d-labels.py TASKS_JSON ACTIONS_JSON FIRST-LAST ACTIONS OUT_JSON
-    python scripts/box2d-labels.py TASKS_JSON ACTIONS_JSON --check LABELS_JSON
+    python scripts/box2d-labels.py TASKS_JSON ACTIONS_JSON --check LABELS_JSON [VELOCITY_ITERATIONS]
 
 TASKS_JSON and ACTIONS_JSON are ../shared/phyre/ball_tasks.json and actions_10k.json; FIRST-LAST
 are task positions within each template (e.g. 10-19); OUT_JSON gets labels_dev.json's format,
 for `rpin phyre-agree --labels OUT_JSON` (an existing OUT_JSON is not overwritten). --check
-recomputes every status of LABELS_JSON (e.g. ../shared/phyre/labels_dev.json) and counts the
-equal ones.
+recomputes every status of LABELS_JSON (e.g. ../shared/phyre/labels_dev.json), counts the
+equal ones and prints `rpin phyre-agree`'s solved counts and F1 per template; with
+VELOCITY_ITERATIONS (PHYRE: 15) Box2D runs that many instead, which measures how far Box2D's
+own solved set moves with its solver's convergence (the yardstick for a different engine).
 """
 import json
 import math
@@ -96,7 +98,7 @@ def touching(task, bodies, i, j):
     return any(e.other == bodies[j] and e.contact.touching for e in bodies[i].contacts)
 
 
-def status(task, action):
+def status(task, action, velocity_iterations=15):
     """PHYRE's code: 1 SOLVED, -1 NOT_SOLVED, 0 INVALID_INPUT."""
     ball = red_ball(task, action)
     if ball is None:
@@ -105,7 +107,7 @@ def status(task, action):
     g1, g2 = task['goal']['body1'], task['goal']['body2']
     streak = 0
     for _ in range(1000):
-        world.Step(1 / 60, 15, 20)
+        world.Step(1 / 60, velocity_iterations, 20)
         streak = streak + 1 if touching(task, bodies, g1, g2) else 0
         if streak >= 180:
             return 1
@@ -113,19 +115,38 @@ def status(task, action):
 
 
 def main(argv):
-    check = len(argv) == 5 and argv[3] == '--check'
+    check = len(argv) in (5, 6) and argv[3] == '--check'
     if len(argv) != 6 and not check:
         sys.exit(__doc__)
+    iterations = 15
+    if check and len(argv) == 6:
+        if not argv[5].isdigit() or not 1 <= int(argv[5]) <= 1000:
+            print(f'VELOCITY_ITERATIONS must be a whole number from 1 to 1000, not {argv[5]!r}', file=sys.stderr)
+            sys.exit(2)
+        iterations = int(argv[5])
     tasks = {t['task_id']: t for t in json.load(open(argv[1]))['tasks']}
     actions = json.load(open(argv[2]))['actions']
     if check:
         ref = json.load(open(argv[4]))['tasks']
         n = same = 0
+        counts = {}  # template -> [S->S, S->N, N->S]
         for tid in sorted(ref):
+            c = counts.setdefault(tid.split(':')[0], [0, 0, 0])
             for k, want in enumerate(ref[tid]):
+                got = status(tasks[tid], actions[k], iterations)
                 n += 1
-                same += status(tasks[tid], actions[k]) == want
-        print(f'{same} of {n} statuses equal to {argv[4]}')
+                same += got == want
+                if want == 1:
+                    c[0 if got == 1 else 1] += 1
+                elif got == 1:
+                    c[2] += 1
+        f1 = lambda c: 2 * c[0] / max(1, 2 * c[0] + c[1] + c[2])
+        print('template  S->S  S->N  N->S  F1_solved')
+        for t, c in sorted(counts.items()):
+            print(f'{t}    {c[0]:4d}  {c[1]:4d}  {c[2]:4d}  {f1(c):.3f}')
+        total = [sum(c[i] for c in counts.values()) for i in range(3)]
+        print(f'{same} of {n} statuses equal to {argv[4]} ({iterations} velocity iterations); '
+              f'solved F1 {f1(total):.4f}')
         return
     lo, hi = map(int, argv[3].split('-'))
     count = int(argv[4])

@@ -48,6 +48,16 @@
 //! Two substeps roll it (0.999); `gravity_before_step` then keeps Box2D's free
 //! fall. Both together cost 0.65x the speed and move the agreement figures
 //! (`rpin phyre-agree --sim`), so they are not the defaults.
+//!
+//! Known gap: stacked impacts. Where a falling ball knocks a resting one against what it
+//! rests on (00015: the heavy red ball onto the green one in a V of two 5-degree bars), the
+//! step's contacts form a chain that Box2D's 15 sequential-impulse iterations do not
+//! converge on. Rapier's solve leaves the green ball moving 5.8 px/s into its bar (Box2D's
+//! moves along it), and the next step's friction takes 4 px/s off (00015:280, action 393:
+//! 20.7 then 16.7 px/s, Box2D 25.5 then 24.9), so it stops short of the rim. Box2D's own
+//! solved set moves there too: with 30 velocity iterations it keeps solved F1 0.948 against
+//! its 15-iteration labels on `labels_dev.json` but 0.838 on `labels_extra.json` (00015 0.806,
+//! 00018 0.375; `scripts/box2d-labels.py ... --check LABELS 30`).
 
 pub mod action;
 pub mod tasks;
