@@ -862,3 +862,62 @@ fn user_strikes_stay_physical() {
     );
     assert!(de < 0.01 && pen <= 0.1 && exc <= 0.1);
 }
+
+/// Balls that pass through each other between two frames count as touching (the straight path
+/// between the frames is checked, not just the frames), and a distant ball is isolated.
+#[test]
+fn isolated_balls_see_contacts_between_frames() {
+    use rpin::data::simb::isolated_balls;
+    let cfg = SimbConfig::with_balls(3);
+    // Balls 0 and 1 swap sides between frames 2 and 3 without any frame showing them close;
+    // ball 2 stays 20 px away from both.
+    let positions: Vec<Vec<[f32; 2]>> = (0..6)
+        .map(|f| {
+            let x = if f < 3 { 10.0 } else { 30.0 };
+            vec![[x, 20.0], [40.0 - x, 20.0], [20.0, 45.0]]
+        })
+        .collect();
+    let velocities = vec![vec![[0.0; 2]; 3]; 6];
+    let video = SimbVideo {
+        positions,
+        velocities,
+    };
+    assert_eq!(isolated_balls(&cfg, &video, 0, 6, 2.0), vec![2]);
+    // Frames 0..3 alone hold no contact: all three are isolated there.
+    assert_eq!(isolated_balls(&cfg, &video, 0, 3, 2.0), vec![0, 1, 2]);
+    // Ball 2 sits 26.9 px from the others' centres (radii 2): a 23 px margin makes all touch,
+    // a 22 px one leaves ball 2 alone.
+    assert_eq!(
+        isolated_balls(&cfg, &video, 0, 3, 23.0),
+        Vec::<usize>::new()
+    );
+    assert_eq!(isolated_balls(&cfg, &video, 0, 3, 22.0), vec![2]);
+}
+
+/// `fill_batch_of` keeps the chosen balls' boxes and targets in order and pads the rest.
+#[test]
+fn fill_batch_of_keeps_the_chosen_balls() {
+    use rpin::data::simb::{fill_batch, fill_batch_of};
+    let set = SimbSet::generate(&SimbConfig::with_balls(3), 2, 5).unwrap();
+    let windows = [(0, 3), (1, 10)];
+    let flips = [(false, true), (true, false)];
+    let (k, t) = (4, 6);
+    let all = fill_batch(&set, &windows, &flips, k, t, 3);
+    let keep = [vec![0, 2], vec![1, 2]];
+    let some = fill_batch_of(&set, &windows, &flips, k, t, 3, &keep);
+    assert_eq!(some.images, all.images, "frames still show every ball");
+    assert_eq!(some.valid, vec![1.0, 1.0, 0.0, 1.0, 1.0, 0.0]);
+    for (i, kept) in keep.iter().enumerate() {
+        for (frames, per, a, b) in [
+            (k, 4, &all.boxes, &some.boxes),
+            (t, 4, &all.targets, &some.targets),
+        ] {
+            for f in 0..frames {
+                let at = |o: usize| ((i * frames + f) * 3 + o) * per;
+                for (slot, &ball) in kept.iter().chain([&kept[0]]).enumerate() {
+                    assert_eq!(b[at(slot)..at(slot) + per], a[at(ball)..at(ball) + per]);
+                }
+            }
+        }
+    }
+}

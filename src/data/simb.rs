@@ -140,10 +140,25 @@ pub fn fill_batch(
     t: usize,
     objects: usize,
 ) -> HostBatch {
+    let all: Vec<usize> = (0..set.cfg.radius.len()).collect();
+    let keep = vec![all; windows.len()];
+    fill_batch_of(set, windows, flips, k, t, objects, &keep)
+}
+
+/// [`fill_batch`] with sample `i` holding only balls `keep[i]` as objects (the frames still show
+/// every ball); slots past `keep[i].len()` are padding, marked invalid.
+pub fn fill_batch_of(
+    set: &SimbSet,
+    windows: &[(usize, usize)],
+    flips: &[(bool, bool)],
+    k: usize,
+    t: usize,
+    objects: usize,
+    keep: &[Vec<usize>],
+) -> HostBatch {
     let cfg = &set.cfg;
     let (w, h) = (cfg.width as usize, cfg.height as usize);
     let (wf, hf) = (w as f32, h as f32);
-    let n_balls = cfg.radius.len();
     let mut b = HostBatch {
         batch: windows.len(),
         k,
@@ -180,9 +195,10 @@ pub fn fill_batch(
             }
             o
         };
+        let kept = &keep[i];
         let padded = |boxes: Vec<[f32; 4]>| -> Vec<[f32; 4]> {
             (0..objects)
-                .map(|o| boxes[if o < n_balls { o } else { 0 }])
+                .map(|o| boxes[kept[if o < kept.len() { o } else { 0 }]])
                 .collect()
         };
         for f in s..s + k {
@@ -198,9 +214,50 @@ pub fn fill_batch(
             }
         }
         b.valid
-            .extend((0..objects).map(|o| if o < n_balls { 1.0 } else { 0.0 }));
+            .extend((0..objects).map(|o| if o < kept.len() { 1.0 } else { 0.0 }));
     }
     b
+}
+
+/// The balls of `video` that touch no other ball in frames `start..start + len`: between
+/// frames the relative motion is taken as straight, and contact as coming within `margin`
+/// pixels of touching (a collision between two frames sends the balls apart before the next).
+pub fn isolated_balls(
+    cfg: &SimbConfig,
+    video: &SimbVideo,
+    start: usize,
+    len: usize,
+    margin: f32,
+) -> Vec<usize> {
+    let n = cfg.radius.len();
+    let frames = &video.positions[start..(start + len).min(video.positions.len())];
+    let mut touched = vec![false; n];
+    for i in 0..n {
+        for j in i + 1..n {
+            let reach = cfg.radius[i] + cfg.radius[j] + margin;
+            let rel = |p: &[[f32; 2]]| [p[i][0] - p[j][0], p[i][1] - p[j][1]];
+            let near = frames.windows(2).any(|w| {
+                let (a, b) = (rel(&w[0]), rel(&w[1]));
+                let d = [b[0] - a[0], b[1] - a[1]];
+                let dd = d[0] * d[0] + d[1] * d[1];
+                let s = if dd > 0.0 {
+                    (-(a[0] * d[0] + a[1] * d[1]) / dd).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let (x, y) = (a[0] + s * d[0], a[1] + s * d[1]);
+                x * x + y * y <= reach * reach
+            }) || frames.len() == 1 && {
+                let a = rel(&frames[0]);
+                a[0] * a[0] + a[1] * a[1] <= reach * reach
+            };
+            if near {
+                touched[i] = true;
+                touched[j] = true;
+            }
+        }
+    }
+    (0..n).filter(|&i| !touched[i]).collect()
 }
 
 /// `k` flat states of `balls` balls back to back, as states.

@@ -18,7 +18,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::data::phyre::{fill_batch as phyre_batch, GenSettings, PhyreSample, PhyreSet};
-use crate::data::simb::{fill_batch, SimbSet, TRAIN_SEED};
+use crate::data::simb::{fill_batch, fill_batch_of, isolated_balls, SimbSet, TRAIN_SEED};
 use crate::data::{to_device, HostBatch};
 use crate::device::Backend;
 use crate::device::DeviceSpec;
@@ -45,6 +45,11 @@ pub struct RunSettings {
     /// PHYRE only: solved (and as many unsolved) training samples per task.
     #[serde(default = "default_samples_per_task")]
     pub samples_per_task: usize,
+    /// SimB only: the share of batches that leave out of the objects one ball that touches no
+    /// other in the window, so that the model learns what a distant partner adds (nothing), and
+    /// carries over to more balls than it was trained on.
+    #[serde(default)]
+    pub partner_drop: f64,
 }
 
 fn default_samples_per_task() -> usize {
@@ -56,6 +61,11 @@ impl RunSettings {
         self.model.solver.max_iters
     }
 }
+
+/// How near (pixels) two balls may pass and still count as not touching, for `partner_drop`.
+const DROP_MARGIN: f32 = 2.0;
+/// Seed offset of the `partner_drop` draws, apart from the windows' own.
+const DROP_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 
 /// Validation split seed: disjoint from the training and test seeds.
 pub const VAL_SEED: u64 = 1_500;
@@ -78,17 +88,17 @@ fn step_rng(seed: u64, step: u64) -> ChaCha8Rng {
 
 /// The windows and flips of step `step`: a pure function of the seed and the step, so a
 /// resumed run sees exactly the batches it would have seen.
-pub fn step_windows(
+pub fn step_windows<W: Clone>(
     seed: u64,
     step: u64,
-    windows: &[(usize, usize)],
+    windows: &[W],
     batch: usize,
     flip_h: bool,
     flip_v: bool,
-) -> (Vec<Window>, Vec<Flips>) {
+) -> (Vec<W>, Vec<Flips>) {
     let mut rng = step_rng(seed, step);
     let w = (0..batch)
-        .map(|_| windows[rng.random_range(0..windows.len())])
+        .map(|_| windows[rng.random_range(0..windows.len())].clone())
         .collect();
     let f = (0..batch)
         .map(|_| {
@@ -187,6 +197,8 @@ enum Data {
     Simb {
         train: Arc<SimbSet>,
         windows: Arc<Vec<Window>>,
+        /// The windows with a ball that touches no other (for `partner_drop`), and those balls.
+        droppable: Arc<Vec<(Window, Vec<usize>)>>,
         val: SimbSet,
     },
     Phyre {
@@ -205,10 +217,29 @@ impl Data {
                 .map_err(|e| e.to_string())?;
             let val =
                 SimbSet::generate(&sim_cfg, s.val_videos, VAL_SEED).map_err(|e| e.to_string())?;
-            let windows = Arc::new(train.windows(k, t));
+            let windows = train.windows(k, t);
+            let droppable: Vec<(Window, Vec<usize>)> = if s.partner_drop > 0.0 {
+                windows
+                    .iter()
+                    .map(|&(v, f)| {
+                        let iso =
+                            isolated_balls(&train.cfg, &train.videos[v], f, k + t, DROP_MARGIN);
+                        ((v, f), iso)
+                    })
+                    .filter(|(_, iso)| !iso.is_empty())
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            if s.partner_drop > 0.0 && droppable.is_empty() {
+                return Err(
+                    "--partner-drop: no training window has a ball that touches no other".into(),
+                );
+            }
             return Ok(Data::Simb {
                 train: Arc::new(train),
-                windows,
+                windows: Arc::new(windows),
+                droppable: Arc::new(droppable),
                 val,
             });
         }
@@ -261,7 +292,26 @@ impl Data {
         let cfg = &s.model;
         let (k, t, objects) = (cfg.input_size, cfg.pred_size_train, cfg.max_num_objs);
         match self {
-            Data::Simb { train, windows, .. } => {
+            Data::Simb {
+                train,
+                windows,
+                droppable,
+                ..
+            } => {
+                let mut coin = step_rng(s.seed ^ DROP_STREAM, step);
+                if s.partner_drop > 0.0 && coin.random_bool(s.partner_drop.min(1.0)) {
+                    let (picked, f) = step_windows(s.seed, step, droppable, s.batch, true, true);
+                    let w: Vec<Window> = picked.iter().map(|(w, _)| *w).collect();
+                    let balls = train.cfg.radius.len();
+                    let keep: Vec<Vec<usize>> = picked
+                        .iter()
+                        .map(|(_, iso)| {
+                            let gone = iso[coin.random_range(0..iso.len())];
+                            (0..balls).filter(|&b| b != gone).collect()
+                        })
+                        .collect();
+                    return Ok(fill_batch_of(train, &w, &f, k, t, objects - 1, &keep));
+                }
                 let (w, f) = step_windows(s.seed, step, windows, s.batch, true, true);
                 Ok(fill_batch(train, &w, &f, k, t, objects))
             }

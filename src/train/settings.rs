@@ -65,6 +65,11 @@ pub struct RunArgs {
     /// among its first 25x as many valid candidate actions; 1 to 256 (default 4).
     #[arg(long, value_parser = usize_in::<1, 256>)]
     pub samples_per_task: Option<usize>,
+    /// SimB: the share of batches, in [0, 1], that leave out of the objects one ball touching
+    /// no other in the window (default 0, as the official code). It teaches that a distant
+    /// partner adds nothing, so that a model trained on 3 balls carries over to 5.
+    #[arg(long, value_parser = non_negative::<1>)]
+    pub partner_drop: Option<f64>,
 }
 
 fn set<T>(dst: &mut T, v: Option<T>) {
@@ -104,10 +109,14 @@ impl RunArgs {
             samples_per_task: self
                 .samples_per_task
                 .unwrap_or(crate::data::phyre::DEFAULT_SOLVED_PER_TASK),
+            partner_drop: self.partner_drop.unwrap_or(0.0),
             model,
         };
         if !phyre && self.samples_per_task.is_some() {
             return Err("--samples-per-task is for PHYRE configs".into());
+        }
+        if phyre && self.partner_drop.is_some() {
+            return Err("--partner-drop is for SimB configs".into());
         }
         if !phyre && (settings.train_videos == 0 || settings.val_videos == 0) {
             return Err("--train-videos and --val-videos must be positive for SimB".into());
