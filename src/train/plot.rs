@@ -143,8 +143,15 @@ pub struct CurveManifest {
 pub struct SimbCurve {
     /// The chained runs of the shipped weights, in training order.
     pub runs: Vec<CurveRun>,
-    /// Test error x1000 on [0, T] of shipped weights: `(samples, error, label)`.
+    /// Test error x1000 on [0, T] of weights along the runs, `(samples, error, label)`: the
+    /// last is the shipped weights (drawn filled), earlier ones hollow.
     pub test: Vec<(f64, f64, String)>,
+    /// The same for SimB-5 on [0, 2T] (5 balls; trained on 3), drawn as crosses.
+    #[serde(default)]
+    pub test5: Vec<(f64, f64, String)>,
+    /// The paper's SimB-5 `(samples, error)`.
+    #[serde(default)]
+    pub paper5: Option<(f64, f64)>,
     /// `(error, label)`: constant across samples.
     pub baselines: Vec<(f64, String)>,
     /// The paper's `(samples, error)`.
@@ -282,7 +289,7 @@ fn simb_panel(
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..300.0).log_scale())
+        .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..1000.0).log_scale())
         .map_err(e)?;
     draw_samples_mesh(&mut chart, "error x1000, normalised centres (log)")?;
     for (i, (label, val)) in runs.iter().enumerate() {
@@ -294,20 +301,37 @@ fn simb_panel(
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
     draw_baselines(&mut chart, &m.baselines, 5e7)?;
-    chart
-        .draw_series(
-            m.test
-                .iter()
-                .map(|(n, v, _)| Circle::new((*n, *v), 6, BLACK.filled())),
-        )
-        .map_err(e)?
-        .label(
-            m.test
-                .first()
-                .map(|t| t.2.as_str())
-                .unwrap_or("test error of the shipped weights"),
-        )
-        .legend(|(x, y)| Circle::new((x + 10, y), 5, BLACK.filled()));
+    for (i, (n, v, label)) in m.test.iter().enumerate() {
+        let style = if i + 1 == m.test.len() {
+            BLACK.filled()
+        } else {
+            BLACK.stroke_width(2)
+        };
+        chart
+            .draw_series(std::iter::once(Circle::new((*n, *v), 6, style)))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, style));
+    }
+    for (i, (n, v, label)) in m.test5.iter().enumerate() {
+        let c = if i + 1 == m.test5.len() {
+            BLACK
+        } else {
+            BASELINE[0]
+        };
+        chart
+            .draw_series(std::iter::once(Cross::new((*n, *v), 6, c.stroke_width(3))))
+            .map_err(e)?
+            .label(label.as_str())
+            .legend(move |(x, y)| Cross::new((x + 10, y), 5, c.stroke_width(3)));
+    }
+    if let Some((n, v)) = m.paper5 {
+        chart
+            .draw_series(std::iter::once(Cross::new((n, v), 7, RED.stroke_width(3))))
+            .map_err(e)?
+            .label("paper, SimB-5 [0, 2T] (RPIN, 20M samples)")
+            .legend(|(x, y)| Cross::new((x + 10, y), 5, RED.stroke_width(3)));
+    }
     let (n, v) = m.paper;
     chart
         .draw_series(std::iter::once(TriangleMarker::new(
@@ -316,7 +340,7 @@ fn simb_panel(
             RED.filled(),
         )))
         .map_err(e)?
-        .label("paper (RPIN, 20M samples)")
+        .label("paper, SimB [0, T] (RPIN, 20M samples)")
         .legend(|(x, y)| TriangleMarker::new((x + 10, y), 6, RED.filled()));
     draw_legend(&mut chart, SeriesLabelPosition::UpperRight)
 }
