@@ -175,13 +175,15 @@ pub struct PhyreCurve {
     pub paper: Vec<(f64, f64, String)>,
 }
 
-const PALETTE: [RGBColor; 6] = [
+const PALETTE: [RGBColor; 8] = [
     RGBColor(31, 119, 180),
     RGBColor(255, 127, 14),
     RGBColor(44, 160, 44),
     RGBColor(148, 103, 189),
     RGBColor(140, 86, 75),
     RGBColor(23, 190, 207),
+    RGBColor(227, 119, 194),
+    RGBColor(188, 189, 34),
 ];
 
 /// Error and AUCCESS against training samples for the shipped weights (log axes), with the
@@ -289,7 +291,7 @@ fn simb_panel(
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..1000.0).log_scale())
+        .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..5000.0).log_scale())
         .map_err(e)?;
     draw_samples_mesh(&mut chart, "error x1000, normalised centres (log)")?;
     for (i, (label, val)) in runs.iter().enumerate() {
