@@ -291,7 +291,7 @@ fn simb_panel(
         .margin(12)
         .x_label_area_size(45)
         .y_label_area_size(60)
-        .build_cartesian_2d((1e3f64..5e7).log_scale(), (1f64..5000.0).log_scale())
+        .build_cartesian_2d((1e3f64..2e8).log_scale(), (1f64..1e4).log_scale())
         .map_err(e)?;
     draw_samples_mesh(&mut chart, "error x1000, normalised centres (log)")?;
     for (i, (label, val)) in runs.iter().enumerate() {
@@ -302,7 +302,7 @@ fn simb_panel(
             .label(label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    draw_baselines(&mut chart, &m.baselines, 5e7)?;
+    draw_baselines(&mut chart, &m.baselines, 2e8)?;
     for (i, (n, v, label)) in m.test.iter().enumerate() {
         let style = if i + 1 == m.test.len() {
             BLACK.filled()
