@@ -13,6 +13,7 @@ use super::kinks::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::config::Interaction;
+use super::host::{add_relu, chain as host_chain, values, HostConv, HostLayer};
 use super::layers::{chain, join, Conv, FlatLayer, Form, Init, Kernel, Lin, Visitor};
 
 /// One `Conv2d + ReLU` (conv mode) or `Linear + ReLU` on the flattened state (vector mode).
@@ -74,6 +75,32 @@ impl Unit {
         match self {
             Unit::Conv(c) => c.form_bias(p, form),
             Unit::Lin(l) => l.bias.clone(),
+        }
+    }
+
+    /// The conv unit's kernel on input channels `r` as a host conv (None in vector mode).
+    fn host_inputs(&self, r: Range<usize>) -> Option<HostConv> {
+        match self {
+            Unit::Conv(c) => {
+                let [cout, _, k, _] = c.weight.dims();
+                let w = c.weight.clone().slice([0..cout, r, 0..k, 0..k]);
+                HostConv::new(&w, c.padding)
+            }
+            Unit::Lin(_) => None,
+        }
+    }
+
+    fn host_bias(&self) -> Vec<f32> {
+        match self {
+            Unit::Conv(c) => values(&c.bias),
+            Unit::Lin(l) => values(&l.bias),
+        }
+    }
+
+    fn host(&self) -> Option<HostLayer> {
+        match self {
+            Unit::Conv(c) => HostLayer::new(&c.weight, &c.bias, c.padding),
+            Unit::Lin(_) => None,
         }
     }
 
@@ -225,6 +252,35 @@ impl InterNet {
         }
     }
 
+    /// The network on host memory (`super::host`); conv interaction only.
+    pub fn host(&self, p: usize) -> Option<HostNet> {
+        let d = self.d;
+        let (rel, selfd, agg) = (
+            &self.rel_dynamics.0,
+            &self.self_dynamics.0,
+            &self.aggregator.0,
+        );
+        let layers = |units: &[Unit]| units.iter().map(Unit::host).collect::<Option<Vec<_>>>();
+        Some(HostNet {
+            d,
+            p,
+            xside: HostConv::side_by_side(&[
+                rel[0].host_inputs(0..d)?,
+                rel[0].host_inputs(d..2 * d)?,
+                selfd[0].host_inputs(0..d)?,
+                agg[0].host_inputs(d..2 * d)?,
+            ]),
+            pair_bias: rel[0].host_bias(),
+            rel_rest: layers(&rel[1..])?,
+            self_bias: selfd[0].host_bias(),
+            self_rest: layers(&selfd[1..])?,
+            affector: layers(&self.affector.0)?,
+            agg_a: agg[0].host_inputs(0..d)?,
+            agg_bias: agg[0].host_bias(),
+            agg_rest: layers(&agg[1..])?,
+        })
+    }
+
     pub fn visit(&mut self, prefix: &str, v: &mut dyn Visitor) {
         self.self_dynamics.visit(&join(prefix, "self_dynamics"), v);
         self.rel_dynamics.visit(&join(prefix, "rel_dynamics"), v);
@@ -304,6 +360,74 @@ impl PreparedNet {
         let a = chain(&self.affector, s + r);
         let g = relu(self.agg_a.apply(a) + part(3) + channel(&self.agg_bias));
         chain(&self.agg_rest, g)
+    }
+}
+
+/// `PreparedNet` on host memory, states channels-last `[P*P][D]` (see `super::host`).
+#[derive(Clone, Debug)]
+pub struct HostNet {
+    d: usize,
+    p: usize,
+    /// `x -> [A x, B x, S x, G x]`, as `PreparedNet::xside`.
+    xside: HostConv,
+    pair_bias: Vec<f32>,
+    rel_rest: Vec<HostLayer>,
+    self_bias: Vec<f32>,
+    self_rest: Vec<HostLayer>,
+    affector: Vec<HostLayer>,
+    agg_a: HostConv,
+    agg_bias: Vec<f32>,
+    agg_rest: Vec<HostLayer>,
+}
+
+impl HostNet {
+    /// `x`: `B*O` states -> `B*O` states; `valid`: `[B][O][O]` pair validity.
+    pub fn forward(&self, x: &[f32], objects: usize, valid: &[f32]) -> Vec<f32> {
+        let (d, p) = (self.d, self.p);
+        let pp = p * p;
+        let bo = x.len() / (pp * d);
+        let z = self.xside.apply(x, p);
+        let wide = self.xside.cout();
+        // Channels `part*d..(part+1)*d` of `z` at pixel `q` of state `s`.
+        let at = |s: usize, q: usize, part: usize| (s * pp + q) * wide + part * d;
+        let mut r = vec![0.0; bo * pp * d];
+        for i in 0..bo {
+            let (b, oi) = (i / objects, i % objects);
+            for oj in (0..objects).filter(|&oj| oj != oi) {
+                let j = b * objects + oj;
+                let v = valid[i * objects + oj];
+                let mut pair = vec![0.0; pp * d];
+                for q in 0..pp {
+                    let (u, w) = (&z[at(i, q, 0)..][..d], &z[at(j, q, 1)..][..d]);
+                    for c in 0..d {
+                        pair[q * d + c] = ((u[c] + w[c]) * v + self.pair_bias[c]).max(0.0);
+                    }
+                }
+                let pair = host_chain(&self.rel_rest, pair, p);
+                for (acc, m) in r[i * pp * d..(i + 1) * pp * d].iter_mut().zip(&pair) {
+                    *acc += m;
+                }
+            }
+        }
+        let part = |k: usize| -> Vec<f32> {
+            (0..bo * pp)
+                .flat_map(|sq| {
+                    z[sq * wide + k * d..sq * wide + (k + 1) * d]
+                        .iter()
+                        .copied()
+                })
+                .collect()
+        };
+        let mut s = part(2);
+        add_relu(&mut s, &[], &self.self_bias);
+        let mut s = host_chain(&self.self_rest, s, p);
+        for (a, b) in s.iter_mut().zip(&r) {
+            *a += b;
+        }
+        let a = host_chain(&self.affector, s, p);
+        let mut g = self.agg_a.apply(&a, p);
+        add_relu(&mut g, &part(3), &self.agg_bias);
+        host_chain(&self.agg_rest, g, p)
     }
 }
 

@@ -8,6 +8,7 @@ pub mod batch_norm;
 pub mod config;
 #[cfg(feature = "native")]
 pub mod fused_conv;
+pub mod host;
 pub mod interaction;
 pub mod kinks;
 pub mod layers;

@@ -3,14 +3,15 @@
 //! space.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Mutex, PoisonError};
+use std::sync::{Arc, Mutex, PoisonError};
 
 use burn::tensor::activation::sigmoid;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::backbone::Hourglass;
 use super::config::{Interaction, RpinConfig};
-use super::interaction::{InterNet, Pairs, PreparedNet};
+use super::host::{relayout, row_tensor, values, HostConv, HostLayer};
+use super::interaction::{HostNet, InterNet, Pairs, PreparedNet};
 use super::kinks::relu;
 use super::layers::{
     chain, from_columns, join, to_columns, Conv, ConvRelu, FlatLayer, Form, Init, Kernel, Lin,
@@ -54,6 +55,115 @@ struct Prepared {
     roi2state: Vec<FlatLayer>,
     graph: Vec<PreparedNet>,
     predictor: Predictor,
+    /// The rollout on host memory, where asked for (see `host_rollout`).
+    host: Option<Arc<HostRollout>>,
+}
+
+/// Whether inference on a few states rolls out on host memory (`super::host`): in the browser
+/// on the CPU backend. Batch-1 SimB step in Node 1.1 ms against 2.0 on the backend's ops;
+/// natively the backend (its gemm on AVX-512) took 0.39-0.45 ms against 2.0-2.2 for this code.
+fn host_rollout(device: &Device) -> bool {
+    #[cfg(all(target_arch = "wasm32", feature = "web"))]
+    {
+        *device == Device::flex()
+    }
+    #[cfg(not(all(target_arch = "wasm32", feature = "web")))]
+    {
+        let _ = device;
+        false
+    }
+}
+
+/// The history slots' networks and the predictor on host memory, states channels-last.
+struct HostRollout {
+    graph: Vec<HostNet>,
+    /// The predictor's first layer, one part per slot (as `Predictor::Parts`).
+    parts: Vec<HostConv>,
+    bias: Vec<f32>,
+    rest: Vec<HostLayer>,
+    d: usize,
+    p: usize,
+}
+
+impl HostRollout {
+    fn new(graph: &[InterNet], predictor: &[Conv], p: usize) -> Option<Self> {
+        let first = &predictor[0];
+        let [cout, cin, k, _] = first.weight.dims();
+        let d = cin / graph.len();
+        Some(HostRollout {
+            graph: graph.iter().map(|g| g.host(p)).collect::<Option<_>>()?,
+            parts: (0..graph.len())
+                .map(|j| {
+                    let w = first
+                        .weight
+                        .clone()
+                        .slice([0..cout, j * d..(j + 1) * d, 0..k, 0..k]);
+                    HostConv::new(&w, first.padding)
+                })
+                .collect::<Option<_>>()?,
+            bias: values(&first.bias),
+            rest: predictor[1..]
+                .iter()
+                .map(|c| HostLayer::new(&c.weight, &c.bias, c.padding))
+                .collect::<Option<_>>()?,
+            d,
+            p,
+        })
+    }
+
+    /// Slot `j`'s contribution to the next state from its state `x`.
+    fn part(&self, j: usize, x: &[f32], objects: usize, valid: &[f32]) -> Vec<f32> {
+        self.parts[j].apply(&self.graph[j].forward(x, objects, valid), self.p)
+    }
+
+    fn state(&self, parts: Vec<Vec<f32>>) -> Vec<f32> {
+        let mut parts = parts.into_iter();
+        let mut sum = parts.next().expect("a slot");
+        for part in parts {
+            for (a, b) in sum.iter_mut().zip(&part) {
+                *a += b;
+            }
+        }
+        super::host::add_relu(&mut sum, &[], &self.bias);
+        super::host::chain(&self.rest, sum, self.p)
+    }
+
+    /// `num_rollouts` states from the history slots (rows `[B*O, F]`), as rows.
+    fn rollout(
+        &self,
+        slots: &[Tensor<2>],
+        steps: usize,
+        objects: usize,
+        valid: &[f32],
+        lanes: usize,
+    ) -> Vec<Tensor<2>> {
+        let pp = self.p * self.p;
+        let device = slots[0].device();
+        let slots: Vec<Vec<f32>> = slots
+            .iter()
+            .map(|s| relayout(&values(s), self.d, pp, false))
+            .collect();
+        let part = |j: usize, x: &Vec<f32>| self.part(j, x, objects, valid);
+        let next = |parts: Vec<Vec<f32>>| self.state(parts);
+        let states = if lanes > 1 {
+            rollout_in_lanes(slots, steps, lanes, part, next)
+        } else {
+            let mut slots = slots;
+            let mut states = Vec::with_capacity(steps);
+            for _ in 0..steps {
+                let work: Vec<(usize, &Vec<f32>)> = slots.iter().enumerate().collect();
+                let s = next(super::par_map(&work, |(j, x)| part(*j, x)));
+                states.push(s.clone());
+                slots.remove(0);
+                slots.push(s);
+            }
+            states
+        };
+        states
+            .iter()
+            .map(|s| row_tensor(s, self.d, pp, &device))
+            .collect()
+    }
 }
 
 /// The predictor on flattened states. Its first layer is a 1x1 conv over the history slots'
@@ -345,7 +455,7 @@ impl Rpin {
     }
 
     /// The layers on flattened states for a batch of `rows` states.
-    fn prepared(&self, rows: usize) -> Prepared {
+    fn prepared(&self, rows: usize, host: bool) -> Prepared {
         let autodiff = self.device().is_autodiff();
         let on_rows = if rows >= UNROLL_ROWS {
             Form::Unrolled
@@ -358,9 +468,19 @@ impl Rpin {
         } else {
             on_rows
         };
+        let host = host && form == Form::Columns;
         let mut cache = self.prepared.lock().unwrap_or_else(PoisonError::into_inner);
-        if let Some(p) = cache.iter().find(|p| p.form == form) {
-            return p.clone();
+        if let Some(p) = cache.iter_mut().find(|p| p.form == form) {
+            if host && p.host.is_none() {
+                p.host =
+                    HostRollout::new(&self.graph, &self.predictor.layers, self.cfg.roi_pool_size)
+                        .map(Arc::new);
+            }
+            let mut p = p.clone();
+            if !host {
+                p.host = None;
+            }
+            return p;
         }
         let p = self.cfg.roi_pool_size;
         let prepared = Prepared {
@@ -374,6 +494,10 @@ impl Rpin {
                 form,
                 autodiff,
             ),
+            host: host
+                .then(|| HostRollout::new(&self.graph, &self.predictor.layers, p))
+                .flatten()
+                .map(Arc::new),
         };
         if !autodiff {
             cache.push(prepared.clone());
@@ -419,7 +543,7 @@ impl Rpin {
     /// Backbone, RoIAlign and roi2state: `[B*N*O, D, P, P]` initial states in (b, t, o) order.
     pub fn encode(&self, batch: &Batch, train: bool, trace: Option<&mut Trace>) -> Tensor<4> {
         let rows = batch.rois.len();
-        self.encode_with(&self.prepared(rows).roi2state, batch, train, trace)
+        self.encode_with(&self.prepared(rows, false).roi2state, batch, train, trace)
     }
 
     fn encode_with(
@@ -484,7 +608,7 @@ impl Rpin {
         // Inference runs on the thread pool, so that its parallel parts fork from a pool thread
         // instead of handing work in from outside each time.
         if self.device().is_autodiff() {
-            self.run(batch, num_rollouts, train, trace, 1)
+            self.run(batch, num_rollouts, train, trace, 1, false)
         } else {
             // The rollout runs in lanes where it can have the pool's threads to itself (see
             // `rollout_in_lanes`); a traced one records its first step on the way.
@@ -493,7 +617,8 @@ impl Rpin {
                 .then(|| super::lanes(self.cfg.input_size))
                 .flatten();
             let count = lanes.as_ref().map_or(1, |l| l.count);
-            super::in_pool(|| self.run(batch, num_rollouts, train, trace, count))
+            let host = trace.is_none() && host_rollout(&self.device());
+            super::in_pool(|| self.run(batch, num_rollouts, train, trace, count, host))
         }
     }
 
@@ -504,6 +629,7 @@ impl Rpin {
         train: bool,
         mut trace: Option<&mut Trace>,
         lanes: usize,
+        host: bool,
     ) -> Result<Outputs, String> {
         let cfg = &self.cfg;
         let [b, n, c, h, w] = batch.images.dims();
@@ -548,7 +674,7 @@ impl Rpin {
         let d = cfg.in_feat_dim;
         let p = cfg.roi_pool_size;
         let f = d * p * p;
-        let prepared = self.prepared(b * o);
+        let prepared = self.prepared(b * o, host);
         // Autodiff records one graph, so training stays on one thread of ops.
         let parallel = !device.is_autodiff();
         let init = self.encode_with(&prepared.roi2state, batch, train, trace.as_deref_mut());
@@ -568,50 +694,61 @@ impl Rpin {
         } else {
             vec![]
         };
-        let columns = prepared.form == Form::Columns;
-        // The rollout's states as rows (the decoders' layout), whatever the form.
-        let rows = |s: Tensor<2>| if columns { from_columns(s, b * o) } else { s };
-        if columns {
-            slots = slots.into_iter().map(|s| to_columns(s, d)).collect();
-        }
-        let mut states = Vec::with_capacity(num_rollouts);
-        if lanes > 1 {
-            states = rollout_in_lanes(&prepared, slots, num_rollouts, b, &pairs, lanes);
+        let states: Vec<Tensor<2>> = if let Some(host) = &prepared.host {
+            host.rollout(&slots, num_rollouts, o, &batch.pair_valid, lanes)
         } else {
-            for step in 0..num_rollouts {
-                let work: Vec<_> = slots.iter().zip(&prepared.graph).enumerate().collect();
-                let slot_net = |(j, (s, g)): &(usize, (&Tensor<2>, &PreparedNet))| {
-                    let c = g.forward((*s).clone(), b, &pairs);
-                    let graph0 = (*j == 0 && step == 0 && trace.is_some()).then(|| c.clone());
-                    (prepared.predictor.part(*j, c), graph0)
-                };
-                let (parts, graph0): (Vec<Tensor<2>>, Vec<Option<Tensor<2>>>) = if parallel {
-                    super::par_map(&work, slot_net)
-                } else {
-                    work.iter().map(slot_net).collect()
-                }
-                .into_iter()
-                .unzip();
-                if let (Some(t), Some(c)) =
-                    (trace.as_deref_mut(), graph0.into_iter().flatten().next())
-                {
-                    t.graph0 = Some(rows(c).reshape([b * o, d, p, p]));
-                }
-                let s = prepared.predictor.state(parts);
-                if step == 0 {
-                    if let Some(t) = trace.as_deref_mut() {
-                        t.tensors.push((
-                            "step0_state".into(),
-                            rows(s.clone()).reshape([b * o, d, p, p]),
-                        ));
-                    }
-                }
-                states.push(s.clone());
-                slots.remove(0);
-                slots.push(s);
+            let columns = prepared.form == Form::Columns;
+            // The rollout's states as rows (the decoders' layout), whatever the form.
+            let rows = |s: Tensor<2>| if columns { from_columns(s, b * o) } else { s };
+            if columns {
+                slots = slots.into_iter().map(|s| to_columns(s, d)).collect();
             }
-        }
-        let states: Vec<Tensor<2>> = states.into_iter().map(rows).collect();
+            let mut states = Vec::with_capacity(num_rollouts);
+            if lanes > 1 {
+                let (graph, predictor) = (&prepared.graph, &prepared.predictor);
+                states = rollout_in_lanes(
+                    slots,
+                    num_rollouts,
+                    lanes,
+                    |j, s: &Tensor<2>| predictor.part(j, graph[j].forward(s.clone(), b, &pairs)),
+                    |parts| predictor.state(parts),
+                );
+            } else {
+                for step in 0..num_rollouts {
+                    let work: Vec<_> = slots.iter().zip(&prepared.graph).enumerate().collect();
+                    let slot_net = |(j, (s, g)): &(usize, (&Tensor<2>, &PreparedNet))| {
+                        let c = g.forward((*s).clone(), b, &pairs);
+                        let graph0 = (*j == 0 && step == 0 && trace.is_some()).then(|| c.clone());
+                        (prepared.predictor.part(*j, c), graph0)
+                    };
+                    let (parts, graph0): (Vec<Tensor<2>>, Vec<Option<Tensor<2>>>) = if parallel {
+                        super::par_map(&work, slot_net)
+                    } else {
+                        work.iter().map(slot_net).collect()
+                    }
+                    .into_iter()
+                    .unzip();
+                    if let (Some(t), Some(c)) =
+                        (trace.as_deref_mut(), graph0.into_iter().flatten().next())
+                    {
+                        t.graph0 = Some(rows(c).reshape([b * o, d, p, p]));
+                    }
+                    let s = prepared.predictor.state(parts);
+                    if step == 0 {
+                        if let Some(t) = trace.as_deref_mut() {
+                            t.tensors.push((
+                                "step0_state".into(),
+                                rows(s.clone()).reshape([b * o, d, p, p]),
+                            ));
+                        }
+                    }
+                    states.push(s.clone());
+                    slots.remove(0);
+                    slots.push(s);
+                }
+            }
+            states.into_iter().map(rows).collect()
+        };
         // The decoders read each step's state and feed nothing back, so they run once on all
         // steps: one matmul of T*B*O rows instead of T thin ones.
         let t = num_rollouts;
@@ -669,18 +806,17 @@ impl Rpin {
 /// ops in the same order, so no lane waits for another to do it. Forking every step instead
 /// runs a step on one thread whenever the other's wake-up comes later than the first runs out
 /// of work; in the browser the lanes were faster in every interleaved comparison.
-fn rollout_in_lanes(
-    prepared: &Prepared,
-    slots: Vec<Tensor<2>>,
+fn rollout_in_lanes<S: Clone + Send + Sync>(
+    slots: Vec<S>,
     steps: usize,
-    b: usize,
-    pairs: &Pairs,
     lanes: usize,
-) -> Vec<Tensor<2>> {
+    part: impl Fn(usize, &S) -> S + Sync,
+    next: impl Fn(Vec<S>) -> S + Sync,
+) -> Vec<S> {
     let n = slots.len();
     // Two steps' parts: a lane may write the next step's while another still reads this one's
     // (it cannot get two steps ahead, as the barrier of the step between waits for the other).
-    let parts: Mutex<[Vec<Option<Tensor<2>>>; 2]> = Mutex::new([vec![None; n], vec![None; n]]);
+    let parts: Mutex<[Vec<Option<S>>; 2]> = Mutex::new([vec![None; n], vec![None; n]]);
     let states = Mutex::new(Vec::new());
     let claimed: Vec<AtomicUsize> = (0..steps).map(|_| AtomicUsize::new(0)).collect();
     let barrier = super::StepBarrier::new(lanes);
@@ -695,20 +831,87 @@ fn rollout_in_lanes(
             while let Some(j) =
                 Some(claimed[step].fetch_add(1, Ordering::Relaxed)).filter(|&j| j < n)
             {
-                let c = prepared.graph[j].forward(history[step + j].clone(), b, pairs);
-                let part = prepared.predictor.part(j, c);
-                lock(&parts)[buf][j] = Some(part);
+                let p = part(j, &history[step + j]);
+                lock(&parts)[buf][j] = Some(p);
             }
             barrier.wait();
-            let step_parts: Vec<Tensor<2>> = lock(&parts)[buf]
+            let step_parts: Vec<S> = lock(&parts)[buf]
                 .iter()
                 .map(|c| c.clone().expect("every slot's lane has run"))
                 .collect();
-            history.push(prepared.predictor.state(step_parts));
+            history.push(next(step_parts));
         }
         if lane == 0 {
             *lock(&states) = history.split_off(n);
         }
     });
     states.into_inner().unwrap_or_else(PoisonError::into_inner)
+}
+
+#[cfg(all(test, feature = "native"))]
+mod tests {
+    use super::*;
+
+    fn max_diff<const D: usize>(a: Tensor<D>, b: Tensor<D>) -> f32 {
+        (a - b).abs().max().into_scalar::<f32>()
+    }
+
+    /// The rollout on host memory predicts what the backend's does, with extra layers in every
+    /// stack, masks, the success classifier, a padded object and the rollout in lanes.
+    #[test]
+    fn host_rollout_matches_the_backend() {
+        let device = Device::flex();
+        let mut simb = RpinConfig::simb();
+        (simb.in_feat_dim, simb.ve_feat_dim) = (16, 16);
+        let mut phyre = RpinConfig::phyre_small();
+        (phyre.in_feat_dim, phyre.ve_feat_dim) = (8, 8);
+        phyre.input_size = 2;
+        phyre.n_extra_reld_f = 1;
+        phyre.n_extra_selfd_f = 1;
+        phyre.n_extra_affector_f = 1;
+        phyre.n_extra_aggregator_f = 1;
+        phyre.n_extra_pred_f = 1;
+        for cfg in [simb, phyre] {
+            let model = Rpin::new(&cfg, 3, &device).unwrap();
+            let o = cfg.max_num_objs;
+            let b = if 2 * o <= COLUMN_ROWS { 2 } else { 1 };
+            let mut batch = crate::bench::dummy_batch(&cfg, b, &device);
+            // The last object of the last sample is padding.
+            for i in 0..o {
+                for j in 0..o {
+                    if i == o - 1 || j == o - 1 {
+                        batch.pair_valid[((b - 1) * o + i) * o + j] = 0.0;
+                    }
+                }
+            }
+            batch.object_weight[b * o - 1] = 0.0;
+            assert!(model.prepared(b * o, true).host.is_some());
+            let steps = cfg.min_rollouts_for_classifier().max(6);
+            let lanes = super::super::lanes(cfg.input_size);
+            let count = lanes.as_ref().map_or(1, |l| l.count);
+            for lanes in [1, count] {
+                let run = |host| {
+                    super::super::in_pool(|| model.run(&batch, steps, false, None, lanes, host))
+                        .unwrap()
+                };
+                let (want, got) = (run(false), run(true));
+                let scale = want.boxes.clone().abs().max().into_scalar::<f32>();
+                let diff = max_diff(want.boxes, got.boxes);
+                // Only the order of float sums differs (measured 1e-8 to 3e-8 here).
+                assert!(
+                    scale > 1e-3 && diff < 1e-5 * scale,
+                    "{} boxes, {lanes} lanes: {diff} of {scale}",
+                    cfg.name
+                );
+                if let (Some(a), Some(b)) = (want.masks, got.masks) {
+                    let diff = max_diff(a, b);
+                    assert!(diff < 1e-5, "{} masks: {diff}", cfg.name);
+                }
+                if let (Some(a), Some(b)) = (want.score, got.score) {
+                    let diff = max_diff(a, b);
+                    assert!(diff < 1e-5, "{} score: {diff}", cfg.name);
+                }
+            }
+        }
+    }
 }
