@@ -252,7 +252,7 @@ impl HostLayer {
 
     pub fn apply(&self, x: &[f32], p: usize) -> Vec<f32> {
         let mut y = self.conv.apply(x, p);
-        add_relu(&mut y, &[], &self.bias);
+        add_relu(&mut y, &self.bias);
         y
     }
 }
@@ -265,12 +265,29 @@ pub fn chain(layers: &[HostLayer], mut x: Vec<f32>, p: usize) -> Vec<f32> {
     x
 }
 
-/// `y = ReLU(y + more + bias)` per channel (`more` empty: no term), channels-last.
-pub fn add_relu(y: &mut [f32], more: &[f32], bias: &[f32]) {
-    let c = bias.len();
-    for (i, v) in y.iter_mut().enumerate() {
-        let m = more.get(i).copied().unwrap_or(0.0);
-        *v = (*v + m + bias[i % c]).max(0.0);
+/// `y = ReLU(y + bias)` per channel, channels-last.
+pub fn add_relu(y: &mut [f32], bias: &[f32]) {
+    for px in y.chunks_mut(bias.len()) {
+        for (v, b) in px.iter_mut().zip(bias) {
+            *v = relu(*v + b);
+        }
+    }
+}
+
+/// `max(v, 0)` as a compare (`f32::max` is a libm call in wasm, for its NaN rules).
+#[inline(always)]
+pub fn relu(v: f32) -> f32 {
+    if v > 0.0 {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// `a += b`.
+pub fn add_into(a: &mut [f32], b: &[f32]) {
+    for (a, b) in a.iter_mut().zip(b) {
+        *a += b;
     }
 }
 

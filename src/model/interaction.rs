@@ -13,7 +13,9 @@ use super::kinks::relu;
 use burn::tensor::{Device, Tensor};
 
 use super::config::Interaction;
-use super::host::{add_relu, chain as host_chain, values, HostConv, HostLayer};
+use super::host::{
+    add_into, add_relu, chain as host_chain, relu as host_relu, values, HostConv, HostLayer,
+};
 use super::layers::{chain, join, Conv, FlatLayer, Form, Init, Kernel, Lin, Visitor};
 
 /// One `Conv2d + ReLU` (conv mode) or `Linear + ReLU` on the flattened state (vector mode).
@@ -400,33 +402,28 @@ impl HostNet {
                 for q in 0..pp {
                     let (u, w) = (&z[at(i, q, 0)..][..d], &z[at(j, q, 1)..][..d]);
                     for c in 0..d {
-                        pair[q * d + c] = ((u[c] + w[c]) * v + self.pair_bias[c]).max(0.0);
+                        pair[q * d + c] = host_relu((u[c] + w[c]) * v + self.pair_bias[c]);
                     }
                 }
                 let pair = host_chain(&self.rel_rest, pair, p);
-                for (acc, m) in r[i * pp * d..(i + 1) * pp * d].iter_mut().zip(&pair) {
-                    *acc += m;
-                }
+                add_into(&mut r[i * pp * d..(i + 1) * pp * d], &pair);
             }
         }
         let part = |k: usize| -> Vec<f32> {
-            (0..bo * pp)
-                .flat_map(|sq| {
-                    z[sq * wide + k * d..sq * wide + (k + 1) * d]
-                        .iter()
-                        .copied()
-                })
-                .collect()
+            let mut out = Vec::with_capacity(bo * pp * d);
+            for px in z.chunks(wide) {
+                out.extend_from_slice(&px[k * d..(k + 1) * d]);
+            }
+            out
         };
         let mut s = part(2);
-        add_relu(&mut s, &[], &self.self_bias);
+        add_relu(&mut s, &self.self_bias);
         let mut s = host_chain(&self.self_rest, s, p);
-        for (a, b) in s.iter_mut().zip(&r) {
-            *a += b;
-        }
+        add_into(&mut s, &r);
         let a = host_chain(&self.affector, s, p);
         let mut g = self.agg_a.apply(&a, p);
-        add_relu(&mut g, &part(3), &self.agg_bias);
+        add_into(&mut g, &part(3));
+        add_relu(&mut g, &self.agg_bias);
         host_chain(&self.agg_rest, g, p)
     }
 }

@@ -120,11 +120,9 @@ impl HostRollout {
         let mut parts = parts.into_iter();
         let mut sum = parts.next().expect("a slot");
         for part in parts {
-            for (a, b) in sum.iter_mut().zip(&part) {
-                *a += b;
-            }
+            super::host::add_into(&mut sum, &part);
         }
-        super::host::add_relu(&mut sum, &[], &self.bias);
+        super::host::add_relu(&mut sum, &self.bias);
         super::host::chain(&self.rest, sum, self.p)
     }
 
