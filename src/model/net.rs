@@ -861,14 +861,17 @@ mod tests {
         let device = Device::flex();
         let mut simb = RpinConfig::simb();
         (simb.in_feat_dim, simb.ve_feat_dim) = (16, 16);
-        let mut phyre = RpinConfig::phyre_small();
-        (phyre.in_feat_dim, phyre.ve_feat_dim) = (8, 8);
-        phyre.input_size = 2;
-        phyre.n_extra_reld_f = 1;
-        phyre.n_extra_selfd_f = 1;
-        phyre.n_extra_affector_f = 1;
-        phyre.n_extra_aggregator_f = 1;
-        phyre.n_extra_pred_f = 1;
+        let phyre = RpinConfig {
+            in_feat_dim: 8,
+            ve_feat_dim: 8,
+            input_size: 2,
+            n_extra_reld_f: 1,
+            n_extra_selfd_f: 1,
+            n_extra_affector_f: 1,
+            n_extra_aggregator_f: 1,
+            n_extra_pred_f: 1,
+            ..RpinConfig::phyre_small()
+        };
         for cfg in [simb, phyre] {
             let model = Rpin::new(&cfg, 3, &device).unwrap();
             let o = cfg.max_num_objs;
