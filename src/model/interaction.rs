@@ -81,22 +81,16 @@ impl Unit {
     }
 
     /// The conv unit's kernel on input channels `r` as a host conv (None in vector mode).
-    fn host_inputs(&self, r: Range<usize>) -> Option<HostConv> {
-        match self {
-            Unit::Conv(c) => {
-                let [cout, _, k, _] = c.weight.dims();
-                let w = c.weight.clone().slice([0..cout, r, 0..k, 0..k]);
-                HostConv::new(&w, c.padding)
-            }
-            Unit::Lin(_) => None,
+    fn host_inputs(&self, r: Range<usize>, p: usize) -> Option<HostConv> {
+        match self.inputs(r, p) {
+            Part::Conv(w, pad) => HostConv::new(&w, pad),
+            Part::Lin(_) => None,
         }
     }
 
-    fn host_bias(&self) -> Vec<f32> {
-        match self {
-            Unit::Conv(c) => values(&c.bias),
-            Unit::Lin(l) => values(&l.bias),
-        }
+    /// The bias per output channel, as states held channel by channel take it.
+    fn host_bias(&self, p: usize) -> Vec<f32> {
+        values(&self.form_bias(p, Form::Columns))
     }
 
     fn host(&self) -> Option<HostLayer> {
@@ -267,18 +261,18 @@ impl InterNet {
             d,
             p,
             xside: HostConv::side_by_side(&[
-                rel[0].host_inputs(0..d)?,
-                rel[0].host_inputs(d..2 * d)?,
-                selfd[0].host_inputs(0..d)?,
-                agg[0].host_inputs(d..2 * d)?,
+                rel[0].host_inputs(0..d, p)?,
+                rel[0].host_inputs(d..2 * d, p)?,
+                selfd[0].host_inputs(0..d, p)?,
+                agg[0].host_inputs(d..2 * d, p)?,
             ]),
-            pair_bias: rel[0].host_bias(),
+            pair_bias: rel[0].host_bias(p),
             rel_rest: layers(&rel[1..])?,
-            self_bias: selfd[0].host_bias(),
+            self_bias: selfd[0].host_bias(p),
             self_rest: layers(&selfd[1..])?,
             affector: layers(&self.affector.0)?,
-            agg_a: agg[0].host_inputs(0..d)?,
-            agg_bias: agg[0].host_bias(),
+            agg_a: agg[0].host_inputs(0..d, p)?,
+            agg_bias: agg[0].host_bias(p),
             agg_rest: layers(&agg[1..])?,
         })
     }

@@ -88,18 +88,13 @@ struct HostRollout {
 impl HostRollout {
     fn new(graph: &[InterNet], predictor: &[Conv], p: usize) -> Option<Self> {
         let first = &predictor[0];
-        let [cout, cin, k, _] = first.weight.dims();
+        let [_, cin, _, _] = first.weight.dims();
         let d = cin / graph.len();
         Some(HostRollout {
             graph: graph.iter().map(|g| g.host(p)).collect::<Option<_>>()?,
-            parts: (0..graph.len())
-                .map(|j| {
-                    let w = first
-                        .weight
-                        .clone()
-                        .slice([0..cout, j * d..(j + 1) * d, 0..k, 0..k]);
-                    HostConv::new(&w, first.padding)
-                })
+            parts: slot_kernels(first, graph.len())
+                .iter()
+                .map(|w| HostConv::new(w, first.padding))
                 .collect::<Option<_>>()?,
             bias: values(&first.bias),
             rest: predictor[1..]
@@ -164,6 +159,21 @@ impl HostRollout {
     }
 }
 
+/// The predictor's first layer split by input channels into one kernel per history slot (its
+/// input is the slots' outputs side by side).
+fn slot_kernels(first: &Conv, slots: usize) -> Vec<Tensor<4>> {
+    let [cout, cin, k, _] = first.weight.dims();
+    let d = cin / slots;
+    (0..slots)
+        .map(|j| {
+            first
+                .weight
+                .clone()
+                .slice([0..cout, j * d..(j + 1) * d, 0..k, 0..k])
+        })
+        .collect()
+}
+
 /// The predictor on flattened states. Its first layer is a 1x1 conv over the history slots'
 /// outputs side by side, so it is a sum of one part per slot: at inference each slot's thread
 /// applies its own part, and what is left (the sum, the bias, ReLU) is small enough for every
@@ -186,17 +196,10 @@ impl Predictor {
             return Predictor::Whole(layers.iter().map(|c| c.flat(p, form)).collect());
         }
         let first = &layers[0];
-        let [cout, cin, k, _] = first.weight.dims();
-        let d = cin / slots;
         Predictor::Parts {
-            parts: (0..slots)
-                .map(|j| {
-                    let w = first
-                        .weight
-                        .clone()
-                        .slice([0..cout, j * d..(j + 1) * d, 0..k, 0..k]);
-                    Kernel::conv(&w, first.padding, p, form)
-                })
+            parts: slot_kernels(first, slots)
+                .iter()
+                .map(|w| Kernel::conv(w, first.padding, p, form))
                 .collect(),
             bias: Box::new(form.bias(first.form_bias(p, form))),
             rest: layers[1..].iter().map(|c| c.flat(p, form)).collect(),
