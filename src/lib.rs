@@ -1,6 +1,6 @@
 //! rpin: Region Proposal Interaction Networks (Qi et al., ICLR 2021) in Rust.
 //!
-//! Data flows one way: `sim` (rapier2d worlds) -> `render` (pixels, boxes, masks) -> `data`
+//! Data flows one way: `sim` (physics worlds) -> `render` (pixels, boxes, masks) -> `data`
 //! (model inputs and targets) -> `model` (burn) -> `train`, `eval`, `plan` -> the command line
 //! and the page (`web`).
 

@@ -22,25 +22,25 @@ use rpin::sim::SimError;
 /// Shipped Box2D labels of positions 10-19: F1 0.880, recall 0.545 (00019), precision 0.000
 /// (00017: 5 solved, none by Box2D), so no precision bound there.
 const DEV: AgreeBounds = AgreeBounds {
-    f1: 0.83,
-    recall: 0.15,
-    precision: 0.17,
+    f1: 0.99,
+    recall: 0.8,
+    precision: 0.8,
 };
 const EXTRA: AgreeBounds = AgreeBounds {
-    f1: 0.66,
-    recall: 0.40,
-    precision: 0.45,
+    f1: 0.97,
+    recall: 0.8,
+    precision: 0.8,
 };
 const BOX2D_10_19: AgreeBounds = AgreeBounds {
-    f1: 0.86,
-    recall: 0.50,
-    precision: 0.0,
+    f1: 0.99,
+    recall: 0.8,
+    precision: 0.8,
 };
 /// Trajectories: mean error 0.06 / 0.03 px after 1 s (trajectories.json / _extra), 1.66 / 2.75
 /// px after 3 s, worst 0.95 px after 1 s.
-const TRAJ_MAX_MEAN_1S: f64 = 0.15;
-const TRAJ_MAX_WORST_1S: f64 = 1.2;
-const TRAJ_MAX_MEAN_3S: f64 = 3.5;
+const TRAJ_MAX_MEAN_1S: f64 = 0.02;
+const TRAJ_MAX_WORST_1S: f64 = 0.1;
+const TRAJ_MAX_MEAN_3S: f64 = 0.1;
 
 struct AgreeBounds {
     f1: f64,
@@ -555,6 +555,8 @@ fn early_exit_when_asleep_does_not_change_outcomes() {
         assert_eq!(fast.steps_simulated, full.steps_simulated, "{id}");
         assert_eq!(fast.frames.len(), full.frames.len(), "{id}");
         assert_eq!(fast.solved_states, full.solved_states, "{id}");
+        // Nothing moves in a sleeping Box2D world: the frames are the same too.
+        assert_eq!(fast.frames, full.frames, "{id}");
     }
 }
 
@@ -790,9 +792,10 @@ fn cli_bad_input_exits_2_with_one_line() {
         "render phyre --task 00000:000 --action 0.5,0.5,0.5 --frame 99 --out OUT",
         "phyre-agree --labels /nonexistent/labels.json",
         "phyre-agree --labels /nonexistent/labels.json --sim no_such_setting=1",
-        "phyre-agree --labels /nonexistent/labels.json --sim contact_damping_ratio=NaN",
-        "phyre-agree --labels /nonexistent/labels.json --sim island_sleep",
-        "bench sim --sim num_solver_iterations=two",
+        "phyre-agree --labels /nonexistent/labels.json --sim velocity_iterations=NaN",
+        "phyre-agree --labels /nonexistent/labels.json --sim early_exit_when_asleep",
+        "bench sim --sim position_iterations=two",
+        "bench sim --sim velocity_iterations=0",
     ] {
         let args: Vec<&str> = line
             .split_whitespace()
@@ -804,58 +807,6 @@ fn cli_bad_input_exits_2_with_one_line() {
         assert_eq!(err.trim_end().lines().count(), 1, "{args:?}: {err}");
         assert!(err.starts_with("rpin: error: "), "{err}");
     }
-}
-
-/// The green ball of 00016:399 under action 23: (x, y, angle) per step, in pixels and radians.
-fn green_ball_path(settings: &[(&str, &str)]) -> Vec<(f64, f64, f64)> {
-    let mut params = SimParams::default();
-    for (k, v) in settings {
-        params.set(k, v).unwrap();
-    }
-    let task = load_tasks().unwrap().get("00016:399").unwrap();
-    let out = phyre::simulate_with(task, Some(default_actions()[23]), 1, true, &params).unwrap();
-    let g = task.goal.body1;
-    out.frames
-        .iter()
-        .map(|f| (f.bodies[g].x, f.bodies[g].y, f.bodies[g].angle))
-        .collect()
-}
-
-/// How fast the ball spins for how fast it moves (1 when rolling without slipping), steps
-/// 120-140: on the 50-degree ramp, before it meets the red ball.
-fn rolling_ratio(path: &[(f64, f64, f64)]) -> f64 {
-    let radius = 5.5;
-    let (a, b) = (path[120], path[140]);
-    let distance = ((b.0 - a.0).powi(2) + (b.1 - a.1).powi(2)).sqrt();
-    (b.2 - a.2).abs() * radius / distance
-}
-
-/// The cause of template 00016's false solutions: with rapier's one substep per 1/60 s a ball
-/// rolling down a ramp slips, more the faster it spins (Box2D's rolls: 1.003 on this case), so
-/// it meets the red ball with too little spin. Two substeps with the step's gravity added
-/// before them roll it without slipping and keep Box2D's free fall.
-#[test]
-fn two_substeps_with_gravity_before_the_step_roll_without_slipping_and_fall_as_box2d() {
-    let one = green_ball_path(&[]);
-    let two = green_ball_path(&[
-        ("num_solver_iterations", "2"),
-        ("gravity_before_step", "true"),
-    ]);
-    let plain_two = green_ball_path(&[("num_solver_iterations", "2")]);
-    // Falling onto the ramp (steps 0-14): the same semi-implicit Euler step as Box2D's.
-    for t in 0..15 {
-        assert!(
-            (one[t].1 - two[t].1).abs() < 1e-3,
-            "step {t}: {:?} {:?}",
-            one[t],
-            two[t]
-        );
-    }
-    // Rapier's own per-substep gravity falls short of it by g dt^2 / 4 per step.
-    assert!((one[14].1 - plain_two[14].1).abs() > 0.03);
-    let (r1, r2) = (rolling_ratio(&one), rolling_ratio(&two));
-    assert!(r1 < 0.993, "one substep slips: {r1}");
-    assert!((r2 - 1.0).abs() < 0.002, "two substeps roll: {r2}");
 }
 
 #[test]
@@ -999,27 +950,70 @@ fn solved_agreement_on_box2d_labels_of_unseen_tasks() {
 
 #[test]
 fn a_ball_dropped_on_a_bar_bounces_at_box2ds_step() {
-    // 00016:399, action 61: the red ball (radius 9) falls onto a static bar and, with Box2D's
-    // continuous collision, bounces within step 53 (Box2D 2.3.10: y = 67.6270, 67.4553,
-    // 67.6153, 67.7591 px after steps 52-55). Without it rapier sinks 0.7 px into the bar at
-    // step 53 and bounces one step late.
+    // 00016:399, action 61: the red ball (radius 9) falls onto a static bar and bounces within
+    // step 53 by Box2D's time of impact (Box2D 2.3.10: y = 67.6270, 67.4553, 67.6153, 67.7591
+    // px after steps 52-55).
     let task = load_tasks().unwrap().get("00016:399").unwrap();
     let a = Action::new(0.7024841, 0.35949114, 0.29359186);
     let box2d = [67.6270, 67.4553, 67.6153, 67.7591];
-    for toi in [true, false] {
-        let params = SimParams {
-            toi,
-            ..SimParams::default()
-        };
-        let out = phyre::simulate_with(task, Some(a), 1, true, &params).unwrap();
-        let worst = (52..56)
-            .map(|s| (out.frames[s].bodies.last().unwrap().y - box2d[s - 52]).abs())
-            .fold(0.0, f64::max);
-        if toi {
-            assert!(worst < 0.01, "{worst} px from Box2D");
-        } else {
-            assert!(worst > 0.5, "without TOI only {worst} px from Box2D");
-        }
+    let out = simulate(task, Some(a), 1, true).unwrap();
+    let worst = (52..56)
+        .map(|s| (out.frames[s].bodies.last().unwrap().y - box2d[s - 52]).abs())
+        .fold(0.0, f64::max);
+    assert!(worst < 1e-3, "{worst} px from Box2D");
+}
+
+#[test]
+fn a_ball_resting_in_a_v_drifts_as_box2ds_does() {
+    // 00015:280, action 393: the green ball rests where two 5-degree bars meet, so which way
+    // it starts to roll, and so the outcome, hangs on the order in which Box2D's solver visits
+    // its two contacts. Box2D 2.3.10's green ball (x, y px, angle rad) after steps 4, 60, 200
+    // and 400 (`scripts/box2d-labels.py`'s world); it solves.
+    let task = load_tasks().unwrap().get("00015:280").unwrap();
+    let out = simulate(task, Some(default_actions()[393]), 1, true).unwrap();
+    assert_eq!(out.status, Status::Solved);
+    let box2d = [
+        (
+            4,
+            68.2631893157959,
+            120.09349822998047,
+            0.0002797774213831872,
+        ),
+        (
+            60,
+            68.26106643676758,
+            120.09366989135742,
+            0.00045084967860020697,
+        ),
+        (
+            200,
+            46.16682815551758,
+            122.02669143676758,
+            1.2604255676269531,
+        ),
+        (
+            400,
+            12.99290943145752,
+            20.866597652435303,
+            4.612399101257324,
+        ),
+    ];
+    for (step, x, y, angle) in box2d {
+        let g = out.frames[step].bodies[task.goal.body1];
+        let d = (g.x - x).abs().max((g.y - y).abs());
+        // Bit for bit until the red ball lands (step 79), within a thousandth of a pixel after.
+        let tol = if step < 79 { 1e-9 } else { 1e-3 };
+        assert!(
+            d <= tol,
+            "step {step}: ({}, {}) vs Box2D ({x}, {y})",
+            g.x,
+            g.y
+        );
+        assert!(
+            (g.angle - angle).abs() <= tol,
+            "step {step}: angle {}",
+            g.angle
+        );
     }
 }
 
@@ -1036,7 +1030,7 @@ fn positions_follow_shared_box2d_trajectories() {
         let s = agree::summarize(&errs);
         let line = agree::trajectory_line(&s);
         // After 1 s nearly every run is still going, and the bodies have met at most a
-        // bounce or two: within a pixel or so of Box2D on average.
+        // bounce or two: within hundredths of a pixel of PHYRE's Box2D.
         assert!(s[0].runs >= errs.len() * 9 / 10, "{name}: {line}");
         assert!(s[0].mean_px <= TRAJ_MAX_MEAN_1S, "{name}: {line}");
         assert!(s[0].worst_px <= TRAJ_MAX_WORST_1S, "{name}: {line}");

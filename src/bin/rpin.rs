@@ -52,7 +52,7 @@ enum Cmd {
         #[arg(long)]
         verbose: bool,
         /// A sandbox setting NAME=VALUE instead of its default (a `SimParams` field, e.g.
-        /// num_solver_iterations=2). May be repeated.
+        /// velocity_iterations=30). May be repeated.
         #[arg(long = "sim", value_parser = rpin::cli::sim_setting)]
         sim: Vec<(String, String)>,
     },
