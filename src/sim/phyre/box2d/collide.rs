@@ -347,30 +347,35 @@ impl WorldManifold {
             }
             ManifoldType::FaceA => {
                 w.normal = xf_a.q.apply(manifold.local_normal);
-                let plane_point = xf_a.apply(manifold.local_point);
-                for i in 0..manifold.point_count {
-                    let clip_point = xf_b.apply(manifold.points[i].local_point);
-                    let c_a = clip_point
-                        + (radius_a - dot(clip_point - plane_point, w.normal)) * w.normal;
-                    let c_b = clip_point - radius_b * w.normal;
-                    w.points[i] = 0.5 * (c_a + c_b);
-                    w.separations[i] = dot(c_b - c_a, w.normal);
-                }
+                w.face_points(manifold, xf_a, radius_a, xf_b, radius_b);
             }
             ManifoldType::FaceB => {
                 w.normal = xf_b.q.apply(manifold.local_normal);
-                let plane_point = xf_b.apply(manifold.local_point);
-                for i in 0..manifold.point_count {
-                    let clip_point = xf_a.apply(manifold.points[i].local_point);
-                    let c_b = clip_point
-                        + (radius_b - dot(clip_point - plane_point, w.normal)) * w.normal;
-                    let c_a = clip_point - radius_a * w.normal;
-                    w.points[i] = 0.5 * (c_a + c_b);
-                    w.separations[i] = dot(c_a - c_b, w.normal);
-                }
+                w.face_points(manifold, xf_b, radius_b, xf_a, radius_a);
                 w.normal = -w.normal;
             }
         }
         w
+    }
+
+    /// The points of a face manifold, halfway between the reference face (pushed out by its
+    /// radius) and the incident shape's surface; separations along the face normal.
+    fn face_points(
+        &mut self,
+        manifold: &Manifold,
+        xf_ref: Transform,
+        radius_ref: f32,
+        xf_inc: Transform,
+        radius_inc: f32,
+    ) {
+        let plane_point = xf_ref.apply(manifold.local_point);
+        for i in 0..manifold.point_count {
+            let clip_point = xf_inc.apply(manifold.points[i].local_point);
+            let c_ref = clip_point
+                + (radius_ref - dot(clip_point - plane_point, self.normal)) * self.normal;
+            let c_inc = clip_point - radius_inc * self.normal;
+            self.points[i] = 0.5 * (c_ref + c_inc);
+            self.separations[i] = dot(c_inc - c_ref, self.normal);
+        }
     }
 }

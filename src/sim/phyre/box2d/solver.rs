@@ -79,6 +79,25 @@ fn transform(c: Vec2, a: f32, local_center: Vec2) -> Transform {
     }
 }
 
+/// Velocity of B's contact point relative to A's.
+fn relative_velocity(a: &Velocity, b: &Velocity, p: &VelocityPoint) -> Vec2 {
+    b.v + cross_sv(b.w, p.r_b) - a.v - cross_sv(a.w, p.r_a)
+}
+
+/// Impulse `p` on B at the contact point, `-p` on A.
+fn apply_impulse(
+    a: &mut Velocity,
+    b: &mut Velocity,
+    c: &ContactInput,
+    vcp: &VelocityPoint,
+    p: Vec2,
+) {
+    a.v -= c.inv_mass_a * p;
+    a.w -= c.inv_i_a * cross(vcp.r_a, p);
+    b.v += c.inv_mass_b * p;
+    b.w += c.inv_i_b * cross(vcp.r_b, p);
+}
+
 fn clamp(a: f32, low: f32, high: f32) -> f32 {
     max(low, min(a, high))
 }
@@ -178,96 +197,65 @@ impl ContactSolver {
 
     pub fn warm_start(&self, velocities: &mut [Velocity]) {
         for (vc, c) in self.velocity.iter().zip(&self.contacts) {
-            let Velocity {
-                v: mut v_a,
-                w: mut w_a,
-            } = velocities[c.index_a];
-            let Velocity {
-                v: mut v_b,
-                w: mut w_b,
-            } = velocities[c.index_b];
-            let normal = vc.normal;
-            let tangent = cross_vs(normal, 1.0);
+            let (mut a, mut b) = (velocities[c.index_a], velocities[c.index_b]);
+            let tangent = cross_vs(vc.normal, 1.0);
             for vcp in &vc.points[..vc.point_count] {
-                let p = vcp.normal_impulse * normal + vcp.tangent_impulse * tangent;
-                w_a -= c.inv_i_a * cross(vcp.r_a, p);
-                v_a -= c.inv_mass_a * p;
-                w_b += c.inv_i_b * cross(vcp.r_b, p);
-                v_b += c.inv_mass_b * p;
+                let p = vcp.normal_impulse * vc.normal + vcp.tangent_impulse * tangent;
+                apply_impulse(&mut a, &mut b, c, vcp, p);
             }
-            velocities[c.index_a] = Velocity { v: v_a, w: w_a };
-            velocities[c.index_b] = Velocity { v: v_b, w: w_b };
+            velocities[c.index_a] = a;
+            velocities[c.index_b] = b;
         }
     }
 
     pub fn solve_velocity_constraints(&mut self, velocities: &mut [Velocity]) {
         for (vc, c) in self.velocity.iter_mut().zip(&self.contacts) {
-            let (m_a, m_b, i_a, i_b) = (c.inv_mass_a, c.inv_mass_b, c.inv_i_a, c.inv_i_b);
-            let Velocity {
-                v: mut v_a,
-                w: mut w_a,
-            } = velocities[c.index_a];
-            let Velocity {
-                v: mut v_b,
-                w: mut w_b,
-            } = velocities[c.index_b];
+            let (mut a, mut b) = (velocities[c.index_a], velocities[c.index_b]);
             let normal = vc.normal;
             let tangent = cross_vs(normal, 1.0);
             let n = vc.point_count;
             // Friction first: it is limited by the normal impulse of the last iteration.
             for vcp in &mut vc.points[..n] {
-                let dv = v_b + cross_sv(w_b, vcp.r_b) - v_a - cross_sv(w_a, vcp.r_a);
-                let vt = dot(dv, tangent);
+                let vt = dot(relative_velocity(&a, &b, vcp), tangent);
                 let mut lambda = vcp.tangent_mass * (-vt);
                 let max_friction = c.friction * vcp.normal_impulse;
                 let new_impulse = clamp(vcp.tangent_impulse + lambda, -max_friction, max_friction);
                 lambda = new_impulse - vcp.tangent_impulse;
                 vcp.tangent_impulse = new_impulse;
-                let p = lambda * tangent;
-                v_a -= m_a * p;
-                w_a -= i_a * cross(vcp.r_a, p);
-                v_b += m_b * p;
-                w_b += i_b * cross(vcp.r_b, p);
+                apply_impulse(&mut a, &mut b, c, vcp, lambda * tangent);
             }
             if n == 1 {
                 let vcp = &mut vc.points[0];
-                let dv = v_b + cross_sv(w_b, vcp.r_b) - v_a - cross_sv(w_a, vcp.r_a);
-                let vn = dot(dv, normal);
+                let vn = dot(relative_velocity(&a, &b, vcp), normal);
                 let mut lambda = -vcp.normal_mass * (vn - vcp.velocity_bias);
                 let new_impulse = max(vcp.normal_impulse + lambda, 0.0);
                 lambda = new_impulse - vcp.normal_impulse;
                 vcp.normal_impulse = new_impulse;
-                let p = lambda * normal;
-                v_a -= m_a * p;
-                w_a -= i_a * cross(vcp.r_a, p);
-                v_b += m_b * p;
-                w_b += i_b * cross(vcp.r_b, p);
+                apply_impulse(&mut a, &mut b, c, vcp, lambda * normal);
             } else {
                 // The block solver: the LCP of both normal impulses, case by case
                 // (both active, only the first, only the second, neither).
                 let (cp1, cp2) = (vc.points[0], vc.points[1]);
-                let a = Vec2::new(cp1.normal_impulse, cp2.normal_impulse);
-                let dv1 = v_b + cross_sv(w_b, cp1.r_b) - v_a - cross_sv(w_a, cp1.r_a);
-                let dv2 = v_b + cross_sv(w_b, cp2.r_b) - v_a - cross_sv(w_a, cp2.r_a);
-                let vn1 = dot(dv1, normal);
-                let vn2 = dot(dv2, normal);
-                let mut b = Vec2::new(vn1 - cp1.velocity_bias, vn2 - cp2.velocity_bias);
-                b -= vc.k.apply(a);
+                let x0 = Vec2::new(cp1.normal_impulse, cp2.normal_impulse);
+                let vn1 = dot(relative_velocity(&a, &b, &cp1), normal);
+                let vn2 = dot(relative_velocity(&a, &b, &cp2), normal);
+                let mut rhs = Vec2::new(vn1 - cp1.velocity_bias, vn2 - cp2.velocity_bias);
+                rhs -= vc.k.apply(x0);
                 let solved = {
-                    let x = -vc.normal_mass.apply(b);
+                    let x = -vc.normal_mass.apply(rhs);
                     if x.x >= 0.0 && x.y >= 0.0 {
                         Some(x)
                     } else {
-                        let x = Vec2::new(-cp1.normal_mass * b.x, 0.0);
-                        let vn2 = vc.k.ex.y * x.x + b.y;
+                        let x = Vec2::new(-cp1.normal_mass * rhs.x, 0.0);
+                        let vn2 = vc.k.ex.y * x.x + rhs.y;
                         if x.x >= 0.0 && vn2 >= 0.0 {
                             Some(x)
                         } else {
-                            let x = Vec2::new(0.0, -cp2.normal_mass * b.y);
-                            let vn1 = vc.k.ey.x * x.y + b.x;
+                            let x = Vec2::new(0.0, -cp2.normal_mass * rhs.y);
+                            let vn1 = vc.k.ey.x * x.y + rhs.x;
                             if x.y >= 0.0 && vn1 >= 0.0 {
                                 Some(x)
-                            } else if b.x >= 0.0 && b.y >= 0.0 {
+                            } else if rhs.x >= 0.0 && rhs.y >= 0.0 {
                                 Some(Vec2::ZERO)
                             } else {
                                 None
@@ -276,19 +264,19 @@ impl ContactSolver {
                     }
                 };
                 if let Some(x) = solved {
-                    let d = x - a;
+                    let d = x - x0;
                     let p1 = d.x * normal;
                     let p2 = d.y * normal;
-                    v_a -= m_a * (p1 + p2);
-                    w_a -= i_a * (cross(cp1.r_a, p1) + cross(cp2.r_a, p2));
-                    v_b += m_b * (p1 + p2);
-                    w_b += i_b * (cross(cp1.r_b, p1) + cross(cp2.r_b, p2));
+                    a.v -= c.inv_mass_a * (p1 + p2);
+                    a.w -= c.inv_i_a * (cross(cp1.r_a, p1) + cross(cp2.r_a, p2));
+                    b.v += c.inv_mass_b * (p1 + p2);
+                    b.w += c.inv_i_b * (cross(cp1.r_b, p1) + cross(cp2.r_b, p2));
                     vc.points[0].normal_impulse = x.x;
                     vc.points[1].normal_impulse = x.y;
                 }
             }
-            velocities[c.index_a] = Velocity { v: v_a, w: w_a };
-            velocities[c.index_b] = Velocity { v: v_b, w: w_b };
+            velocities[c.index_a] = a;
+            velocities[c.index_b] = b;
         }
     }
 

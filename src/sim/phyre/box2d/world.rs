@@ -590,12 +590,7 @@ impl World {
             }
         }
         for (k, &i) in bodies.iter().enumerate() {
-            let b = &mut self.bodies[i];
-            b.sweep.c = positions[k].c;
-            b.sweep.a = positions[k].a;
-            b.v = velocities[k].v;
-            b.w = velocities[k].w;
-            synchronize_transform(b);
+            set_state(&mut self.bodies[i], positions[k], velocities[k]);
         }
         let mut min_sleep_time = f32::MAX;
         let lin_tol_sqr = LINEAR_SLEEP_TOLERANCE * LINEAR_SLEEP_TOLERANCE;
@@ -883,12 +878,7 @@ impl World {
         }
         for (k, &i) in bodies.iter().enumerate() {
             integrate(&mut positions[k], &mut velocities[k], dt);
-            let b = &mut self.bodies[i];
-            b.sweep.c = positions[k].c;
-            b.sweep.a = positions[k].a;
-            b.v = velocities[k].v;
-            b.w = velocities[k].w;
-            synchronize_transform(b);
+            set_state(&mut self.bodies[i], positions[k], velocities[k]);
         }
     }
 }
@@ -907,6 +897,15 @@ fn integrate(p: &mut Position, v: &mut Velocity, h: f32) {
     }
     p.c += h * v.v;
     p.a += h * v.w;
+}
+
+/// A body's pose and velocity from the solver's arrays.
+fn set_state(b: &mut Body, p: Position, v: Velocity) {
+    b.sweep.c = p.c;
+    b.sweep.a = p.a;
+    b.v = v.v;
+    b.w = v.w;
+    synchronize_transform(b);
 }
 
 fn synchronize_transform(b: &mut Body) {
