@@ -3,7 +3,7 @@
 
 use super::distance::{distance, DistanceProxy, SimplexCache};
 use super::math::*;
-use super::shape::MAX_POLYGON_VERTICES;
+use super::shape::{max, MAX_POLYGON_VERTICES};
 
 use super::LINEAR_SLOP;
 /// Separating axes tried before giving up (`k_maxIterations`).
@@ -211,12 +211,7 @@ pub fn time_of_impact(
 
     let total_radius = proxy_a.radius + proxy_b.radius;
     let skin = total_radius - 3.0 * LINEAR_SLOP;
-    // `b2Max`: NaN radii give NaN, as in the reference.
-    let target = if LINEAR_SLOP > skin {
-        LINEAR_SLOP
-    } else {
-        skin
-    };
+    let target = max(LINEAR_SLOP, skin);
     let tolerance = 0.25 * LINEAR_SLOP;
 
     let mut t1 = 0.0;
