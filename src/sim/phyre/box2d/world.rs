@@ -912,3 +912,81 @@ fn synchronize_transform(b: &mut Body) {
     b.xf.q = Rot::new(b.sweep.a);
     b.xf.p = b.sweep.c - b.xf.q.apply(b.sweep.local_center);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::phyre::box2d::Polygon;
+
+    fn square(h: f32) -> Polygon {
+        let p = [(-h, -h), (h, -h), (h, h), (-h, h)].map(|(x, y)| Vec2::new(x, y));
+        Polygon::new(&p).unwrap()
+    }
+
+    #[test]
+    fn polygons_are_counter_clockwise_hulls_and_degenerate_ones_are_refused() {
+        // Given clockwise, with an inner point: the hull starts at the rightmost-lowest vertex.
+        let pts = [
+            (1.0, 1.0),
+            (1.0, -1.0),
+            (0.0, 0.0),
+            (-1.0, -1.0),
+            (-1.0, 1.0),
+        ];
+        let p = Polygon::new(&pts.map(|(x, y)| Vec2::new(x, y))).unwrap();
+        assert_eq!(p.count, 4);
+        assert_eq!(p.vertices[0], Vec2::new(1.0, -1.0));
+        assert_eq!(p.vertices[1], Vec2::new(1.0, 1.0));
+        assert_eq!(p.normals[0], Vec2::new(1.0, 0.0));
+        let line = [(0.0, 0.0), (1.0, 0.0), (2.0, 0.0)];
+        assert!(Polygon::new(&line.map(|(x, y)| Vec2::new(x, y))).is_none());
+    }
+
+    #[test]
+    fn a_box_has_the_mass_and_inertia_of_a_rectangle() {
+        let md = Shape::Polygon(square(0.5)).mass(2.0);
+        assert!((md.mass - 2.0).abs() < 1e-6, "{md:?}");
+        // m (w^2 + h^2) / 12 about its centre, the origin.
+        assert!((md.i - 2.0 * 2.0 / 12.0).abs() < 1e-6, "{md:?}");
+        assert!(md.center.length() < 1e-7);
+    }
+
+    #[test]
+    fn a_dropped_ball_bounces_settles_touches_and_sleeps() {
+        let mut w = World::new(Vec2::new(0.0, -9.8));
+        let ground = w.create_body(&BodyDef {
+            dynamic: false,
+            position: Vec2::ZERO,
+            angle: 0.0,
+            linear_damping: 0.0,
+            angular_damping: 0.0,
+        });
+        w.create_fixture(ground, Shape::Polygon(square(1.0)), 0.0, 0.5, 0.2);
+        let ball = w.create_body(&BodyDef {
+            dynamic: true,
+            position: Vec2::new(0.0, 3.0),
+            angle: 0.0,
+            linear_damping: 0.0,
+            angular_damping: 0.01,
+        });
+        let circle = Shape::Circle {
+            p: Vec2::ZERO,
+            radius: 0.5,
+        };
+        w.create_fixture(ball, circle, 0.25, 0.5, 0.2);
+        let mut lowest = f32::MAX;
+        let mut steps = 0;
+        while !w.asleep() && steps < 600 {
+            w.step(1.0 / 60.0, 15, 20);
+            lowest = lowest.min(w.position(ball).y);
+            steps += 1;
+        }
+        // It rests on the box's top face (y = 1) within Box2D's slop, never far inside it.
+        let y = w.position(ball).y;
+        assert!((y - 1.5).abs() < 0.02, "rests at {y}");
+        assert!(lowest > 1.5 - 0.05, "sank to {lowest}");
+        assert!(w.touching(ball, ground) && w.touching(ground, ball));
+        // Asleep after the bounce died out and half a second of stillness.
+        assert!(w.asleep() && steps > 30 && steps < 600, "{steps} steps");
+    }
+}
