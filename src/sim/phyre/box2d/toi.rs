@@ -72,41 +72,25 @@ impl<'a> SeparationFunction<'a> {
         } else if cache.index_a[0] == cache.index_a[1] {
             // Two points on B and one on A.
             kind = SeparationKind::FaceB;
-            let local_point_b1 = proxy_b.vertex(cache.index_b[0] as usize);
-            let local_point_b2 = proxy_b.vertex(cache.index_b[1] as usize);
-
-            axis = cross_vs(local_point_b2 - local_point_b1, 1.0);
-            axis.normalize();
-            let normal = xf_b.q.apply(axis);
-
-            local_point = 0.5 * (local_point_b1 + local_point_b2);
-            let point_b = xf_b.apply(local_point);
-
-            let local_point_a = proxy_a.vertex(cache.index_a[0] as usize);
-            let point_a = xf_a.apply(local_point_a);
-
-            if dot(point_a - point_b, normal) < 0.0 {
-                axis = -axis;
-            }
+            (axis, local_point) = face_axis(
+                proxy_b,
+                &cache.index_b,
+                xf_b,
+                proxy_a,
+                cache.index_a[0],
+                xf_a,
+            );
         } else {
             // Two points on A and one or two on B.
             kind = SeparationKind::FaceA;
-            let local_point_a1 = proxy_a.vertex(cache.index_a[0] as usize);
-            let local_point_a2 = proxy_a.vertex(cache.index_a[1] as usize);
-
-            axis = cross_vs(local_point_a2 - local_point_a1, 1.0);
-            axis.normalize();
-            let normal = xf_a.q.apply(axis);
-
-            local_point = 0.5 * (local_point_a1 + local_point_a2);
-            let point_a = xf_a.apply(local_point);
-
-            let local_point_b = proxy_b.vertex(cache.index_b[0] as usize);
-            let point_b = xf_b.apply(local_point_b);
-
-            if dot(point_b - point_a, normal) < 0.0 {
-                axis = -axis;
-            }
+            (axis, local_point) = face_axis(
+                proxy_a,
+                &cache.index_a,
+                xf_a,
+                proxy_b,
+                cache.index_b[0],
+                xf_b,
+            );
         }
 
         SeparationFunction {
@@ -191,6 +175,30 @@ impl<'a> SeparationFunction<'a> {
             }
         }
     }
+}
+
+/// The separating axis of an edge of `face` (its first two simplex vertices), in the face's
+/// frame, turned to point at `other`'s simplex vertex; and the edge's midpoint.
+fn face_axis(
+    face: &DistanceProxy,
+    face_index: &[u8; 3],
+    xf_face: Transform,
+    other: &DistanceProxy,
+    other_index: u8,
+    xf_other: Transform,
+) -> (Vec2, Vec2) {
+    let local_point1 = face.vertex(face_index[0] as usize);
+    let local_point2 = face.vertex(face_index[1] as usize);
+    let mut axis = cross_vs(local_point2 - local_point1, 1.0);
+    axis.normalize();
+    let normal = xf_face.q.apply(axis);
+    let local_point = 0.5 * (local_point1 + local_point2);
+    let point_face = xf_face.apply(local_point);
+    let point_other = xf_other.apply(other.vertex(other_index as usize));
+    if dot(point_other - point_face, normal) < 0.0 {
+        axis = -axis;
+    }
+    (axis, local_point)
 }
 
 /// The time in `[0, t_max]` (a fraction of the sweeps) before which the shapes stay apart by
